@@ -1,0 +1,149 @@
+"""The env contract: a frozen `State` pytree and unbatched pure `reset`/`step`.
+
+Everything in `envs_mjx` is built on this module. A task implements `reset(key)` and
+`policy_step(state, action)` for ONE world; batching, episode bookkeeping, auto-reset and
+per-world randomisation are wrappers (`envs_mjx.core.wrappers`). Tasks whose episode ends
+with a scripted motion (ManipGen's close+lift after pick) implement `terminal_phase`; the
+unbatched `step` runs it under `lax.cond`, while `VmapWrapper` runs it once per batch when
+any world needs it, so a vmapped `cond` never turns into an every-step `select`.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class State:
+    """One world's (or a batch's) simulation state.
+
+    Attributes:
+      data: `mjx.Data` of the world.
+      obs: float32 [obs_dim] observation.
+      reward: float32 [] reward of the last step.
+      done: float32 [] 1.0 when the episode ended at this step (termination OR truncation).
+      metrics: dict of float32 [] scalars logged per step (raw reward terms, success, ...).
+      info: dict of auxiliary arrays. Always holds `rng` (the world's PRNG key) and
+        `truncation` (float32 [], 1.0 when `done` came from a time limit, not a terminal
+        state: learners bootstrap through truncation but not through termination).
+    """
+
+    data: Any
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict = struct.field(default_factory=dict)
+    info: dict = struct.field(default_factory=dict)
+
+
+class Env(abc.ABC):
+    """Unbatched, functional environment. Subclasses set `mjx_model` at construction."""
+
+    #: Set by tasks with an end-of-episode scripted motion (see module docstring).
+    has_terminal_phase: bool = False
+
+    @abc.abstractmethod
+    def reset(self, key: jax.Array) -> State:
+        """Samples an initial state of one world from PRNG `key`."""
+
+    @abc.abstractmethod
+    def policy_step(self, state: State, action: jax.Array) -> State:
+        """Advances one world by one control step under `action` (float32 [action_size])."""
+
+    def terminal_phase(self, state: State) -> State:
+        """Runs the scripted end-of-episode motion; only called where
+        `state.info['terminal_pending']` is true. Identity by default."""
+        return state
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """`policy_step` followed, where due, by the terminal phase (unbatched)."""
+        state = self.policy_step(state, action)
+        if self.has_terminal_phase:
+            state = jax.lax.cond(
+                state.info["terminal_pending"], self.terminal_phase, lambda s: s, state
+            )
+        return state
+
+    @property
+    @abc.abstractmethod
+    def action_size(self) -> int:
+        """Length of the action vector."""
+
+    @property
+    def observation_size(self) -> int:
+        """Length of the observation vector (from `jax.eval_shape`, no compute)."""
+        st = jax.eval_shape(self.reset, jax.random.PRNGKey(0))
+        return int(st.obs.shape[-1])
+
+    @property
+    def unwrapped(self) -> Env:
+        return self
+
+    @property
+    def episode_length(self) -> int | None:
+        """The task's own horizon when it has one (ManipGen skills: 120), else None."""
+        return None
+
+
+class Wrapper(Env):
+    """Forwards everything to `env`; subclasses override what they change."""
+
+    def __init__(self, env: Env):
+        self.env = env
+
+    def reset(self, key: jax.Array) -> State:
+        return self.env.reset(key)
+
+    def policy_step(self, state: State, action: jax.Array) -> State:
+        return self.env.policy_step(state, action)
+
+    def terminal_phase(self, state: State) -> State:
+        return self.env.terminal_phase(state)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        state = self.policy_step(state, action)
+        if self.has_terminal_phase:
+            state = jax.lax.cond(
+                state.info["terminal_pending"], self.terminal_phase, lambda s: s, state
+            )
+        return state
+
+    @property
+    def has_terminal_phase(self) -> bool:  # type: ignore[override]
+        return self.env.has_terminal_phase
+
+    @property
+    def action_size(self) -> int:
+        return self.env.action_size
+
+    @property
+    def observation_size(self) -> int:
+        return self.env.observation_size
+
+    @property
+    def unwrapped(self) -> Env:
+        return self.env.unwrapped
+
+    @property
+    def episode_length(self) -> int | None:
+        return self.env.episode_length
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+
+def tree_where(mask: jax.Array, x: Any, y: Any) -> Any:
+    """Per-world select: `x` where `mask` (bool [B]) else `y`, broadcasting over leaves."""
+
+    def sel(a, b):
+        m = jnp.reshape(mask, mask.shape + (1,) * (a.ndim - mask.ndim))
+        return jnp.where(m, a, b)
+
+    return jax.tree.map(sel, x, y)

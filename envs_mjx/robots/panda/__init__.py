@@ -1,0 +1,1 @@
+"""Franka Panda: model loading, JAX kinematics, IK and the task-space impedance controller."""

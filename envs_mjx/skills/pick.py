@@ -1,0 +1,530 @@
+"""ManipGen `pick`: grasp a free rigid object from a local start pose among clutter.
+
+Thesis ch.6 + appendix, ManipGen code facts (THESIS_NOTES.md):
+  * start: TCP in a half-sphere of radius 0.08 m (+0.05 tolerance) above the object, gripper
+    pointing at it, fingers open; object xy ~ U(0.3,0.7) x U(-0.2,0.2), yaw ~ U(-pi, pi);
+    5 clutter capsules within 0.40 m, 2 wall obstacles (0.40 x 0.30 m) each present w.p. 0.7.
+  * action: delta pose [dx, dtheta] * (0.05 m, 0.05 rad) into the task-space impedance
+    controller, dt 1/60 s with 2 physics substeps, gripper held open, 120 steps; then the
+    scripted phase closes the gripper (40 steps) and lifts 0.3 m (60 steps).
+  * reward: ms(-1, grasp-keypoint distance) * exp(-3 d_xy(object moved)) * exp(-20 finger
+    offset) - 5 * dir_change - 0.01 * (max(F, 1) - 1), + 20 on success; success = object
+    lifted > 5 cm after the scripted lift with the gripper not fully closed.
+Observation (float32 [obs_dim], world = robot-base frame), in order: TCP pos (3), TCP quat
+(4), TCP linear+angular velocity (6), object pos (3), object quat (4), 16 object key-points
+(48), initial object xy (2), finger joint positions (2), clutter xy relative to the object
+(2 per clutter), obstacle centre xyz + yaw (cos, sin) relative to the object (5 per obstacle,
+zero when absent), raw reward terms (5), last-step flag (1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs_mjx.core.config import ConfigError, field, validate
+from envs_mjx.core.env import Env, State
+from envs_mjx.registry import register
+from envs_mjx.robots.panda.controller import (
+    ImpedanceGains,
+    delta_pose_target,
+    impedance_torque,
+    tcp_wrench_from_joint_torque,
+)
+from envs_mjx.robots.panda.kinematics import PandaKinematics, mat_to_quat, quat_to_mat
+from envs_mjx.robots.panda.model import FINGER_MAX, MENAGERIE_HOME
+from envs_mjx.skills import _tabletop as tt
+
+REWARD_TERMS = ("grasp_keypoint", "object_moved", "finger_offset", "dir_change", "contact_force")
+
+# Gripper key-points in the TCP frame (m): centre, both fingertips, and the palm.
+_GRIPPER_KEYPOINTS = np.array(
+    [[0.0, 0.0, 0.0], [0.0, 0.04, 0.0], [0.0, -0.04, 0.0], [0.0, 0.0, -0.05]], np.float32
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class PickConfig:
+    """Configuration of the pick skill (units: m, rad, s)."""
+
+    impl: str = field("jax", doc="physics backend: MJX 'jax' (CPU/GPU) or MuJoCo Warp 'warp' (GPU)",
+                      choices=("jax", "warp"))
+    robot_source: str = field("auto", doc="Franka model source: auto|menagerie|gymnasium_robotics",
+                              choices=("auto", "menagerie", "gymnasium_robotics"))
+    object_family: str = field("box", doc="procedural family of the target object (see envs_mjx.assets)")
+    object_seed: int = field(6, doc="seed of the procedural target object (6: a 3.7 x 7 x 3.6 cm block)", low=0)
+    object_size: float = field(0.07, doc="longest side of the target object (m)", low=0.06, high=0.30)
+    object_mesh: str = field("", doc="optional folder of user .obj/.stl meshes; its first mesh becomes the target")
+    num_grasps: int = field(64, doc="pre-grasp poses kept for the grasp-keypoint reward", low=1)
+    grasp_candidates: int = field(256, doc="antipodal grasp candidates sampled on the host", low=1)
+    grasp_check: bool = field(True, doc="keep only candidates whose scripted close+lift succeeds in simulation")
+    episode_length: int = field(120, doc="policy steps per episode before the scripted close+lift", low=1)
+    ctrl_dt: float = field(1.0 / 60.0, doc="control period (s)", low=1e-4)
+    n_substeps: int = field(2, doc="physics substeps per control step", low=1)
+    solver_iterations: int = field(5, doc="MuJoCo constraint-solver iterations", low=1)
+    ls_iterations: int = field(8, doc="MuJoCo line-search iterations", low=1)
+    max_contact_points: int = field(32, doc="MJX: keep only this many most-penetrating contacts per condim group (-1 = all)", low=-1)
+    max_geom_pairs: int = field(8, doc="MJX: test only this many nearest geom pairs per collision-function group (-1 = all)", low=-1)
+    pos_action_scale: float = field(0.05, doc="metres per unit action (translation)", low=0.0)
+    rot_action_scale: float = field(0.05, doc="radians per unit action (rotation)", low=0.0)
+    kp: tuple[float, ...] = field((300.0, 300.0, 300.0, 50.0, 50.0, 50.0), doc="task-space stiffness [6]", low=0.0)
+    kd: tuple[float, ...] = field((34.0, 34.0, 34.0, 1.4, 1.4, 1.4), doc="task-space damping [6]", low=0.0)
+    object_x: tuple[float, ...] = field((0.3, 0.7), doc="object x range (m)")
+    object_y: tuple[float, ...] = field((-0.2, 0.2), doc="object y range (m)")
+    init_radius: float = field(0.08, doc="start half-sphere radius around the object (m)", low=0.0)
+    init_tolerance: float = field(0.05, doc="extra radial tolerance of the start pose (m)", low=0.0)
+    init_min_elevation: float = field(0.6, doc="lowest start elevation above the horizon (rad)", low=0.0, high=1.5708)
+    num_clutter: int = field(5, doc="clutter capsules per world", low=0)
+    clutter_max_dist: float = field(0.40, doc="clutter lies within this distance of the object (m)", low=0.0)
+    clutter_radius: float = field(0.02, doc="clutter capsule radius (m)", low=0.005)
+    clutter_half_length: float = field(0.04, doc="clutter capsule half-length (m)", low=0.0)
+    num_obstacles: int = field(2, doc="wall obstacles per world", low=0)
+    obstacle_prob: float = field(0.7, doc="probability each obstacle is present", low=0.0, high=1.0)
+    obstacle_dist: tuple[float, ...] = field((0.12, 0.25), doc="obstacle distance from the object (m)")
+    close_steps: int = field(40, doc="scripted gripper-closing steps after the episode", low=0)
+    lift_steps: int = field(60, doc="scripted lifting steps after closing", low=1)
+    lift_height: float = field(0.3, doc="scripted lift height (m)", low=0.0)
+    success_height: float = field(0.05, doc="lift (m) that counts as success", low=0.0)
+    reward_scales: tuple[float, ...] = field((1.0, 1.0, 1.0, 5.0, 0.01),
+                                             doc="scales of (grasp*object*finger product, -, -, dir_change, contact_force)")
+    success_bonus: float = field(20.0, doc="reward added on success", low=0.0)
+    naconmax: int = field(0, doc="warp only: contact buffer over all worlds (0 = 48 per world x 8192)", low=0)
+    njmax: int = field(0, doc="warp only: constraint rows per world (0 = auto)", low=0)
+
+    def __post_init__(self):
+        for name in ("object_x", "object_y", "obstacle_dist"):
+            v = getattr(self, name)
+            if len(v) != 2 or v[0] > v[1]:
+                raise ConfigError(f"{name}: expected (low, high) with low <= high, got {v!r}")
+        for name in ("kp", "kd"):
+            if len(getattr(self, name)) != 6:
+                raise ConfigError(f"{name}: expected 6 values, got {getattr(self, name)!r}")
+        if len(self.reward_scales) != 5:
+            raise ConfigError(f"reward_scales: expected 5 values, got {self.reward_scales!r}")
+
+
+def multi_scale(temp: float, d: jax.Array) -> jax.Array:
+    """ManipGen's multi-scale kernel: mean over k=0..3 of exp(temp * d * 10^k)."""
+    return jnp.mean(jnp.exp(temp * d * jnp.array([1.0, 10.0, 100.0, 1000.0])))
+
+
+def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w) -> jax.Array:
+    """Mean key-point distance (m) from the gripper to the nearest pre-grasp pose."""
+    kp = jnp.asarray(_GRIPPER_KEYPOINTS)
+    ee = tcp_pos + kp @ tcp_rot.T  # [4, 3]
+    gk = grasp_pos_w[:, None, :] + jnp.einsum("gij,kj->gki", grasp_rot_w, kp)  # [G, 4, 3]
+    d = jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1)
+    return jnp.min(d)
+
+
+def _yaw_quat(yaw: jax.Array) -> jax.Array:
+    return jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
+
+
+def _quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return jnp.array([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ])
+
+
+def _look_at(direction: jax.Array, roll: jax.Array) -> jax.Array:
+    """Rotation whose z axis is `direction` (unit [3]) with a roll about it."""
+    z = direction / jnp.linalg.norm(direction)
+    ref = jnp.where(jnp.abs(z[2]) > 0.95, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 0.0, 1.0]))
+    x = jnp.cross(ref, z)
+    x = x / jnp.linalg.norm(x)
+    y = jnp.cross(z, x)
+    c, s = jnp.cos(roll), jnp.sin(roll)
+    x, y = c * x + s * y, -s * x + c * y
+    return jnp.stack([x, y, z], axis=1)
+
+
+class PickEnv(Env):
+    """The ManipGen pick skill on one world (see module docstring)."""
+
+    has_terminal_phase = True
+
+    def __init__(self, config: PickConfig = PickConfig(), asset: Any = None, grasps: Any = None):
+        self.config = cfg = validate(config)
+        from envs_mjx.assets import objects
+
+        if asset is None:
+            asset = _default_asset(cfg)
+        self.asset = asset
+        if grasps is None:
+            grasps = objects.sample_antipodal_grasps(asset, cfg.grasp_candidates,
+                                                     np.random.default_rng(cfg.object_seed))
+        if len(grasps) == 0:
+            raise ValueError(f"object_family: no antipodal grasp found on {getattr(asset, 'name', asset)!r}")
+
+        def add_target(spec):
+            objects.add_object(spec, asset, "object", pos=(0.5, 0.0, asset.rest_height + 0.002),
+                               quat=(1.0, 0.0, 0.0, 0.0), contype=tt.OBJECT,
+                               conaffinity=tt.CONAFFINITY[tt.OBJECT])
+
+        self.mj_model, self.scene = tt.build_tabletop(
+            add_target,
+            num_clutter=cfg.num_clutter, clutter_radius=cfg.clutter_radius,
+            clutter_half_length=cfg.clutter_half_length, num_obstacles=cfg.num_obstacles,
+            obstacle_half_size=(0.20, 0.01, 0.15), timestep=cfg.ctrl_dt / cfg.n_substeps,
+            solver_iterations=cfg.solver_iterations, ls_iterations=cfg.ls_iterations,
+            robot_source=cfg.robot_source, max_contact_points=cfg.max_contact_points,
+            max_geom_pairs=cfg.max_geom_pairs,
+        )
+        m = self.mj_model
+        self.kin = PandaKinematics.from_model(m)
+        self.gains = ImpedanceGains(kp=tuple(cfg.kp), kd=tuple(cfg.kd))
+        # Static indices (numpy, resolved once).
+        self._obj_qadr = int(m.jnt_qposadr[m.joint("object_joint").id])
+        self._obj_vadr = int(m.jnt_dofadr[m.joint("object_joint").id])
+        self._finger_qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in ("finger_joint1", "finger_joint2")])
+        self._clutter_qadr = np.array([m.jnt_qposadr[m.joint(f"clutter{i}_joint").id]
+                                       for i in range(cfg.num_clutter)], dtype=np.int64)
+        self._obstacle_mocap = np.array([m.body_mocapid[m.body(f"obstacle{i}").id]
+                                         for i in range(cfg.num_obstacles)], dtype=np.int64)
+        self._keypoints = jnp.asarray(np.asarray(asset.keypoints, np.float32))
+        self._obj_radius = float(np.max(np.linalg.norm(np.asarray(asset.keypoints)[:, :2], axis=-1)))
+        self._rest_height = float(asset.rest_height)
+        self._top_height = float(np.max(np.asarray(asset.mesh.vertices)[:, 2])) if hasattr(asset, "mesh") else self._rest_height
+        self.q_home = jnp.asarray(_home_q(self.kin), jnp.float32)
+        self._finger_open = FINGER_MAX
+        self.mjx_model = mjx.put_model(m, impl=cfg.impl)
+        self._data_kwargs = {}
+        if cfg.impl == "warp":
+            self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)
+        self._data0 = None if cfg.impl == "warp" else mjx.make_data(m, impl=cfg.impl)
+        if cfg.grasp_check:
+            grasps = objects.filter_grasps(grasps, self._cached_grasp_check)
+            if len(grasps) == 0:
+                raise ValueError(f"object_family: no pre-grasp of {getattr(asset, 'name', asset)!r} "
+                                 "survived the scripted grasp check (try another object_seed)")
+        self.grasps = grasps
+        g_pos, g_rot = _pad_grasps(np.asarray(grasps.pos), np.asarray(grasps.rot), cfg.num_grasps)
+        self._grasp_pos = jnp.asarray(g_pos, jnp.float32)
+        self._grasp_rot = jnp.asarray(g_rot, jnp.float32)
+
+    # ---------------------------------------------------------------- sizes
+    @property
+    def action_size(self) -> int:
+        return 6
+
+    @property
+    def episode_length(self) -> int:
+        return self.config.episode_length
+
+    # ---------------------------------------------------------------- helpers
+    def _make_data(self):
+        if self._data0 is not None:
+            return self._data0
+        return mjx.make_data(self.mjx_model, impl=self.config.impl, **self._data_kwargs)
+
+    def _object_pose(self, qpos):
+        a = self._obj_qadr
+        return qpos[a:a + 3], qpos[a + 3:a + 7]
+
+    def _tcp(self, data):
+        q = data.qpos[self.kin.qpos_adr]
+        qd = data.qvel[self.kin.dof_adr]
+        p, r, jac = self.kin.jacobian(q)
+        return p, r, jac, jac @ qd
+
+    def _physics(self, data, target_pos, target_rot, finger_target):
+        """One control step: n_substeps of impedance torque + mjx.step."""
+        kin, cfg = self.kin, self.config
+
+        def sub(d, _):
+            q = d.qpos[kin.qpos_adr]
+            qd = d.qvel[kin.dof_adr]
+            tau = impedance_torque(kin, q, qd, d.qfrc_bias[kin.dof_adr], target_pos, target_rot,
+                                   self.q_home, self.gains)
+            ctrl = jnp.concatenate([tau, jnp.array([finger_target])])
+            d = mjx.step(self.mjx_model, d.replace(ctrl=ctrl))
+            return d, None
+
+        data, _ = jax.lax.scan(sub, data, (), cfg.n_substeps)
+        return data
+
+    # ---------------------------------------------------------------- reset
+    def reset(self, key: jax.Array) -> State:
+        cfg = self.config
+        keys = jax.random.split(key, 12)
+        ox = jax.random.uniform(keys[1], (), minval=cfg.object_x[0], maxval=cfg.object_x[1])
+        oy = jax.random.uniform(keys[2], (), minval=cfg.object_y[0], maxval=cfg.object_y[1])
+        yaw = jax.random.uniform(keys[3], (), minval=-jnp.pi, maxval=jnp.pi)
+        obj_pos = jnp.array([ox, oy, self._rest_height + 0.001])
+        obj_quat = _yaw_quat(yaw)
+
+        # Start TCP pose: half-sphere above the object's top, pointing at its centre.
+        top = obj_pos + jnp.array([0.0, 0.0, self._top_height])
+        az = jax.random.uniform(keys[4], (), minval=-jnp.pi, maxval=jnp.pi)
+        el = jax.random.uniform(keys[5], (), minval=cfg.init_min_elevation, maxval=jnp.pi / 2)
+        rad = cfg.init_radius + jax.random.uniform(keys[6], (), maxval=cfg.init_tolerance)
+        offset = rad * jnp.array([jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az), jnp.sin(el)])
+        tcp_pos = top + offset
+        roll = jax.random.uniform(keys[7], (), minval=-jnp.pi, maxval=jnp.pi)
+        tcp_rot = _look_at(obj_pos - tcp_pos, roll)
+
+        # Clutter: lying capsules around the object, outside its footprint.
+        n_c = cfg.num_clutter
+        ck = jax.random.split(keys[8], 3)
+        r_min = self._obj_radius + cfg.clutter_half_length + cfg.clutter_radius + 0.02
+        cr = jax.random.uniform(ck[0], (n_c,), minval=r_min,
+                                maxval=jnp.maximum(cfg.clutter_max_dist, r_min + 1e-3))
+        ca = jax.random.uniform(ck[1], (n_c,), minval=-jnp.pi, maxval=jnp.pi)
+        cyaw = jax.random.uniform(ck[2], (n_c,), minval=-jnp.pi, maxval=jnp.pi)
+        clutter_xy = obj_pos[:2] + cr[:, None] * jnp.stack([jnp.cos(ca), jnp.sin(ca)], -1)
+
+        # Wall obstacles on different sides of the object, facing it, each present w.p. p.
+        n_o = cfg.num_obstacles
+        ok = jax.random.split(keys[9], 4)
+        present = jax.random.bernoulli(ok[0], cfg.obstacle_prob, (n_o,))
+        od = jax.random.uniform(ok[1], (n_o,), minval=cfg.obstacle_dist[0], maxval=cfg.obstacle_dist[1])
+        base = jax.random.uniform(ok[2], (), minval=-jnp.pi, maxval=jnp.pi)
+        oa = base + jnp.arange(n_o) * (2 * jnp.pi / max(n_o, 1)) + jax.random.uniform(
+            ok[3], (n_o,), minval=-0.5, maxval=0.5)
+        obstacle_xy = obj_pos[:2] + (od + self._obj_radius)[:, None] * jnp.stack([jnp.cos(oa), jnp.sin(oa)], -1)
+        return self.compose(keys[0], obj_pos, obj_quat, tcp_pos, tcp_rot, clutter_xy, cyaw,
+                            obstacle_xy, oa + jnp.pi / 2, present)
+
+    def compose(self, rng, obj_pos, obj_quat, tcp_pos, tcp_rot, clutter_xy, clutter_yaw,
+                obstacle_xy, obstacle_yaw, obstacle_present) -> State:
+        """Initial `State` from explicit poses (world frame, m / rad); `reset` samples them.
+
+        clutter_xy [num_clutter, 2], clutter_yaw [num_clutter]; obstacle_xy [num_obstacles, 2],
+        obstacle_yaw [num_obstacles], obstacle_present bool [num_obstacles] (absent ones are
+        parked far away). The arm configuration comes from IK to (tcp_pos, tcp_rot).
+        """
+        cfg = self.config
+        q_arm, ik_err = self.kin.ik(self.q_home, tcp_pos, tcp_rot)
+        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+        qpos = qpos.at[self.kin.qpos_adr].set(q_arm)
+        qpos = qpos.at[self._finger_qadr].set(self._finger_open)
+        qpos = qpos.at[self._obj_qadr:self._obj_qadr + 3].set(obj_pos)
+        qpos = qpos.at[self._obj_qadr + 3:self._obj_qadr + 7].set(obj_quat)
+        for i in range(cfg.num_clutter):
+            a = int(self._clutter_qadr[i])
+            qpos = qpos.at[a:a + 3].set(jnp.array([clutter_xy[i, 0], clutter_xy[i, 1], cfg.clutter_radius + 0.001]))
+            qpos = qpos.at[a + 3:a + 7].set(_yaw_quat(clutter_yaw[i]))
+        data = self._make_data()
+        data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel), ctrl=jnp.zeros_like(data.ctrl))
+        n_o = cfg.num_obstacles
+        obstacle = jnp.zeros((max(n_o, 1), 5))
+        if n_o:
+            park = jnp.stack([jnp.full((n_o,), tt.PARK_X), -1.0 - 0.6 * jnp.arange(n_o)], -1)
+            oxy = jnp.where(obstacle_present[:, None], obstacle_xy, park)
+            opos = jnp.concatenate([oxy, jnp.full((n_o, 1), 0.15)], -1)
+            mpos = data.mocap_pos.at[self._obstacle_mocap].set(opos)
+            mquat = data.mocap_quat.at[self._obstacle_mocap].set(jax.vmap(_yaw_quat)(obstacle_yaw))
+            data = data.replace(mocap_pos=mpos, mocap_quat=mquat)
+            rel = jnp.concatenate([opos - obj_pos, jnp.cos(obstacle_yaw)[:, None],
+                                   jnp.sin(obstacle_yaw)[:, None]], -1)
+            obstacle = jnp.where(obstacle_present[:, None], rel, 0.0)
+        data = mjx.forward(self.mjx_model, data)
+
+        _, r, _, _ = self._tcp(data)
+        info = {
+            "rng": rng,
+            "t": jnp.zeros((), jnp.int32),
+            "obj_init_pos": obj_pos,
+            "prev_tcp_z": r[:, 2],
+            "obstacles": obstacle,
+            "terminal_pending": jnp.zeros((), bool),
+            "truncation": jnp.zeros(()),
+            "ik_error": ik_err,
+        }
+        terms = {k: jnp.zeros(()) for k in REWARD_TERMS}
+        metrics = {**{f"reward/{k}": v for k, v in terms.items()}, "success": jnp.zeros(()),
+                   "lift": jnp.zeros(()), "diverged": jnp.zeros(())}
+        obs = self._obs(data, info, terms, jnp.zeros(()))
+        return State(data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
+                     metrics=metrics, info=info)
+
+    def _cached_grasp_check(self, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """`scripted_grasp_success` over candidates, memoised on disk (the check compiles a
+        batched close+lift; its answer depends only on the model, object and grasps)."""
+        import hashlib
+        import os
+
+        cfg = self.config
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(pos, np.float32).tobytes())
+        h.update(np.ascontiguousarray(rot, np.float32).tobytes())
+        h.update(np.ascontiguousarray(self._keypoints).tobytes())
+        for part in getattr(self.asset, "parts", ()):
+            h.update(repr((part.type, np.round(np.asarray(part.size), 6).tolist(),
+                           None if part.vertices is None else np.asarray(part.vertices).round(6).tolist())).encode())
+        h.update(repr((self.scene.source.name, cfg.ctrl_dt, cfg.n_substeps, cfg.close_steps, cfg.lift_steps,
+                       cfg.lift_height, cfg.success_height, cfg.kp, cfg.kd, cfg.solver_iterations,
+                       cfg.ls_iterations, cfg.max_contact_points, cfg.max_geom_pairs, cfg.impl,
+                       mujoco.__version__, 1)).encode())
+        root = os.environ.get("GENJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "genjax"))
+        path = os.path.join(root, "grasp_checks", h.hexdigest()[:32] + ".npy")
+        if os.path.exists(path):
+            ok = np.load(path, allow_pickle=False)
+            if ok.shape == (len(pos),):
+                return ok
+        check = jax.jit(jax.vmap(self.scripted_grasp_success))
+        ok = np.asarray(check(jnp.asarray(pos, jnp.float32), jnp.asarray(rot, jnp.float32))).astype(bool)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = f"{path}.tmp{os.getpid()}.npy"
+        np.save(tmp, ok)
+        os.replace(tmp, path)
+        return ok
+
+    def scripted_grasp_success(self, grasp_pos: jax.Array, grasp_rot: jax.Array) -> jax.Array:
+        """Does the scripted close+lift from this pre-grasp TCP pose (object frame, [3] and
+        [3,3]) lift the object? Object at (0.5, 0) on the table, no clutter or obstacles.
+        Unbatched; `vmap` it over candidate grasps. Returns bool []."""
+        cfg = self.config
+        obj_pos = jnp.array([0.5, 0.0, self._rest_height + 0.001])
+        obj_quat = jnp.array([1.0, 0.0, 0.0, 0.0])
+        n_c, n_o = cfg.num_clutter, cfg.num_obstacles
+        far = jnp.stack([jnp.full((n_c,), tt.PARK_X), 1.0 + 0.2 * jnp.arange(n_c)], -1)
+        state = self.compose(jax.random.PRNGKey(0), obj_pos, obj_quat, obj_pos + grasp_pos, grasp_rot,
+                             far, jnp.zeros((n_c,)), jnp.zeros((n_o, 2)), jnp.zeros((n_o,)),
+                             jnp.zeros((n_o,), bool))
+        reached = state.info["ik_error"] < 0.01
+        out = self.terminal_phase(state)
+        return (out.metrics["success"] > 0) & reached
+
+    # ---------------------------------------------------------------- step
+    def _grasps_world(self, obj_pos, obj_quat):
+        rot = quat_to_mat(obj_quat)
+        gp = obj_pos + self._grasp_pos @ rot.T
+        gr = jnp.einsum("ij,gjk->gik", rot, self._grasp_rot)
+        return gp, gr
+
+    def _reward_terms(self, data, info, jac, tcp_pos, tcp_rot):
+        obj_pos, obj_quat = self._object_pose(data.qpos)
+        gp, gr = self._grasps_world(obj_pos, obj_quat)
+        d_grasp = _reward_grasp_keypoint(tcp_pos, tcp_rot, gp, gr)
+        moved = jnp.linalg.norm(obj_pos[:2] - info["obj_init_pos"][:2])
+        finger = jnp.sum(jnp.abs(data.qpos[self._finger_qadr] - self._finger_open))
+        cosang = jnp.clip(jnp.dot(tcp_rot[:, 2], info["prev_tcp_z"]), -1.0, 1.0)
+        dir_change = jnp.arccos(cosang - 1e-7 * jnp.sign(cosang))
+        wrench = tcp_wrench_from_joint_torque(jac, data.qfrc_constraint[self.kin.dof_adr])
+        force = jnp.linalg.norm(wrench[:3])
+        return {"grasp_keypoint": d_grasp, "object_moved": moved, "finger_offset": finger,
+                "dir_change": dir_change, "contact_force": force}
+
+    def _reward(self, terms):
+        s = self.config.reward_scales
+        dense = (s[0] * multi_scale(-1.0, terms["grasp_keypoint"])
+                 * jnp.exp(-3.0 * terms["object_moved"]) * jnp.exp(-20.0 * terms["finger_offset"]))
+        return (dense - s[3] * terms["dir_change"]
+                - s[4] * (jnp.maximum(terms["contact_force"], 1.0) - 1.0))
+
+    def _obs(self, data, info, terms, last):
+        p, r, _, vel = self._tcp(data)
+        obj_pos, obj_quat = self._object_pose(data.qpos)
+        kp_w = obj_pos + self._keypoints @ quat_to_mat(obj_quat).T
+        parts = [p, mat_to_quat(r), vel, obj_pos, obj_quat, kp_w.reshape(-1),
+                 info["obj_init_pos"][:2], data.qpos[self._finger_qadr]]
+        if self.config.num_clutter:
+            cl = jnp.stack([data.qpos[int(a):int(a) + 2] for a in self._clutter_qadr]) - obj_pos[:2]
+            parts.append(cl.reshape(-1))
+        if self.config.num_obstacles:
+            parts.append(info["obstacles"].reshape(-1))
+        parts += [jnp.stack([terms[k] for k in REWARD_TERMS]), jnp.reshape(last, (1,))]
+        return jnp.concatenate([jnp.ravel(x) for x in parts]).astype(jnp.float32)
+
+    def policy_step(self, state: State, action: jax.Array) -> State:
+        cfg = self.config
+        data = state.data
+        p, r, _, _ = self._tcp(data)
+        tp, tr = delta_pose_target(p, r, action, cfg.pos_action_scale, cfg.rot_action_scale)
+        data = self._physics(data, tp, tr, self._finger_open)
+        p, r, jac, _ = self._tcp(data)
+        terms = self._reward_terms(data, state.info, jac, p, r)
+        reward = self._reward(terms)
+        t = state.info["t"] + 1
+        last = t >= cfg.episode_length
+        info = {**state.info, "t": t, "prev_tcp_z": r[:, 2], "terminal_pending": last}
+        metrics = {**{f"reward/{k}": v for k, v in terms.items()},
+                   "success": jnp.zeros(()), "lift": jnp.zeros(())}
+        obs = self._obs(data, info, terms, last.astype(jnp.float32))
+        # A diverged world (rare deep-penetration blow-ups) ends now and is reset; its numbers
+        # are zeroed so they cannot poison batch statistics.
+        diverged = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+                     & jnp.all(jnp.isfinite(obs)) & jnp.isfinite(reward))
+        obs = jnp.where(jnp.isfinite(obs), obs, 0.0)
+        reward = jnp.where(diverged, 0.0, reward)
+        metrics = {k: jnp.where(diverged | ~jnp.isfinite(v), 0.0, v) for k, v in metrics.items()}
+        metrics["diverged"] = diverged.astype(jnp.float32)
+        info = {**info, "terminal_pending": last & ~diverged}
+        done = (last | diverged).astype(jnp.float32)
+        return state.replace(data=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+    def terminal_phase(self, state: State) -> State:
+        """Scripted close (hold pose) then lift; adds the success bonus."""
+        cfg = self.config
+        data = state.data
+        p0, r0, _, _ = self._tcp(data)
+
+        n_close = cfg.close_steps
+
+        def scripted(d, i):
+            # Close while holding the pose, then lift linearly; one scan = one mjx.step trace.
+            frac = jnp.clip((i - n_close + 1.0) / cfg.lift_steps, 0.0, 1.0)
+            tp = p0 + jnp.array([0.0, 0.0, cfg.lift_height]) * frac
+            return self._physics(d, tp, r0, 0.0), None
+
+        steps = jnp.arange(n_close + cfg.lift_steps, dtype=jnp.float32)
+        data, _ = jax.lax.scan(scripted, data, steps)
+        obj_pos, _ = self._object_pose(data.qpos)
+        lift_h = obj_pos[2] - state.info["obj_init_pos"][2]
+        gap = jnp.sum(data.qpos[self._finger_qadr])
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        success = (lift_h > cfg.success_height) & (gap > 0.002) & finite
+        success = success.astype(jnp.float32)
+        reward = state.reward + cfg.success_bonus * success
+        metrics = {**state.metrics, "success": success, "lift": jnp.where(finite, lift_h, 0.0),
+                   "diverged": jnp.maximum(state.metrics["diverged"], 1.0 - finite.astype(jnp.float32))}
+        info = {**state.info, "terminal_pending": jnp.zeros((), bool)}
+        return state.replace(data=data, reward=reward, metrics=metrics, info=info)
+
+
+def _pad_grasps(pos: np.ndarray, rot: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    if len(pos) == 0:
+        raise ValueError("grasps: no valid pre-grasp pose for the target object")
+    idx = np.arange(n) % len(pos) if len(pos) < n else np.linspace(0, len(pos) - 1, n).astype(int)
+    return pos[idx], rot[idx]
+
+
+
+
+def _home_q(kin: PandaKinematics) -> np.ndarray:
+    """Joint posture whose TCP matches menagerie's home (0.554, 0, 0.525), pointing down."""
+    target_p = jnp.array([0.5545, 0.0, 0.5245])
+    target_r = jnp.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    best, best_err = None, np.inf
+    for seed in (MENAGERIE_HOME, MENAGERIE_HOME + np.array([0, 0, 0, 0, 0, -1.5708, 0]),
+                 MENAGERIE_HOME + np.array([0, 0, 0, 0, 0, -1.5708, -0.7854])):
+        q, err = jax.jit(kin.ik, static_argnames=("iters",))(
+            jnp.asarray(kin.clip(seed), jnp.float32), target_p, target_r, iters=100)
+        if float(err) < best_err:
+            best, best_err = np.asarray(q), float(err)
+    return best
+
+
+def _default_asset(cfg: PickConfig):
+    from envs_mjx.assets import objects
+
+    if cfg.object_mesh:
+        return objects.load_mesh_folder(cfg.object_mesh)[0]
+    ocfg = objects.ObjectConfig(size_range=(cfg.object_size, cfg.object_size))
+    return objects.make_object(cfg.object_family, cfg.object_seed, cfg=ocfg)
+
+
+register("pick", PickEnv, PickConfig)

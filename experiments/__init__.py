@@ -1,0 +1,1 @@
+"""Launchable experiment configs, one file per experiment."""

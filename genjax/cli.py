@@ -1,0 +1,406 @@
+"""The `genjax` command line: train, export and benchmark.
+
+    genjax train pick [--preset quick|full] --out DIR [--resume] [--num-envs N] [--impl jax|warp]
+                      [--env.FIELD VALUE ...] [--ppo.FIELD VALUE ...]
+    genjax export RUN_DIR --out DIR
+    genjax bench env pick --num-envs N --steps K [--json OUT] [--env.FIELD VALUE ...]
+
+Every `--env.*` / `--ppo.*` flag is a field of the env config or of `PPOConfig`; `genjax
+train pick --help` lists them with their docs. A bad value fails with one line naming the
+field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Any
+
+
+def _split_field_flags(argv: list[str]) -> tuple[list[str], dict[str, str], dict[str, str]]:
+    """Pulls `--env.X V` / `--env.X=V` and `--ppo.X V` out of argv."""
+    rest, env, ppo = [], {}, {}
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        for prefix, dst in (("--env.", env), ("--ppo.", ppo)):
+            if a.startswith(prefix):
+                body = a[len(prefix) :]
+                if "=" in body:
+                    k, v = body.split("=", 1)
+                else:
+                    if i + 1 >= len(argv):
+                        raise SystemExit(f"error: {a}: missing value")
+                    k, v = body, argv[i + 1]
+                    i += 1
+                dst[k.replace("-", "_")] = v
+                break
+        else:
+            rest.append(a)
+        i += 1
+    return rest, env, ppo
+
+
+def _fields_help(title: str, cls: type, prefix: str) -> str:
+    from envs_mjx.core.config import help_lines
+
+    lines = [f"{title}:"]
+    for name, doc, default in help_lines(cls):
+        lines.append(f"  --{prefix}.{name:<26} {doc} (default: {default})")
+    return "\n".join(lines)
+
+
+def _has_gpu() -> bool:
+    import jax
+
+    return jax.default_backend() in ("gpu", "cuda", "rocm")
+
+
+class _RunLogger:
+    """metrics.jsonl + TensorBoard + tqdm progress bar + curve.png for one run."""
+
+    def __init__(self, out: str, total_steps: int, resume: bool):
+        from tqdm import tqdm
+
+        self.out = out
+        self.path = os.path.join(out, "metrics.jsonl")
+        if not resume and os.path.exists(self.path):
+            os.remove(self.path)
+        self.records: list[dict] = []
+        if resume and os.path.exists(self.path):
+            with open(self.path) as f:
+                self.records = [json.loads(line) for line in f if line.strip()]
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(os.path.join(out, "tensorboard"))
+        except Exception:  # noqa: BLE001 - TensorBoard is optional at run time
+            self.tb = None
+        self.bar = tqdm(
+            total=total_steps,
+            unit="step",
+            unit_scale=True,
+            dynamic_ncols=True,
+            file=sys.stderr,
+            mininterval=1.0,
+        )
+        self.t0 = time.time()
+
+    def __call__(self, env_steps: int, metrics: dict[str, float]) -> None:
+        rec = {"env_steps": int(env_steps), "wall_s": round(time.time() - self.t0, 2)}
+        rec.update({k: float(v) for k, v in metrics.items()})
+        self.records.append(rec)
+        with open(self.path, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+        if self.tb is not None:
+            for k, v in rec.items():
+                if k != "env_steps":
+                    self.tb.add_scalar(k, v, env_steps)
+            self.tb.flush()
+        self.bar.n = min(int(env_steps), self.bar.total)
+        post = {}
+        for k in ("episode/success_rate", "episode/reward", "eval/success_rate", "time/sps"):
+            if k in rec:
+                post[k.split("/")[-1]] = f"{rec[k]:.3g}"
+        self.bar.set_postfix(post, refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+        if self.tb is not None:
+            self.tb.close()
+        plot_curve(self.records, os.path.join(self.out, "curve.png"))
+
+
+def plot_curve(records: list[dict], path: str) -> None:
+    """Success rate and episode return against env steps (PNG, written atomically)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    steps = [r["env_steps"] for r in records]
+    for ax, keys, title in (
+        (axes[0], ("episode/success_rate", "eval/success_rate"), "success"),
+        (axes[1], ("episode/reward", "eval/episode_reward"), "episode return"),
+    ):
+        for k in keys:
+            pts = [(s, r[k]) for s, r in zip(steps, records, strict=True) if k in r]
+            if pts:
+                ax.plot(
+                    *zip(*pts, strict=True), marker="." if k.startswith("eval") else None, label=k
+                )
+        ax.set_xlabel("env steps")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _write_json_atomic(path: str, obj: Any) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, default=str)
+    os.replace(tmp, path)
+
+
+def cmd_train(argv: list[str]) -> int:
+    from envs_mjx.core.config import ConfigError
+
+    argv, env_over, ppo_over = _split_field_flags(argv)
+    p = argparse.ArgumentParser(
+        prog="genjax train",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Train a ManipGen skill expert with PPO on batched MJX worlds.",
+    )
+    p.add_argument("skill", help="skill to train (registered env), e.g. pick")
+    p.add_argument(
+        "--preset",
+        choices=("quick", "full"),
+        default=None,
+        help="experiment preset; default: full on a GPU, quick on CPU",
+    )
+    p.add_argument("--out", required=False, default=None, help="run directory")
+    p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoints")
+    p.add_argument(
+        "--num-envs", type=int, default=None, help="parallel worlds (overrides the preset)"
+    )
+    p.add_argument("--impl", choices=("jax", "warp"), default=None, help="physics backend")
+    p.add_argument("--updates", type=int, default=None, help="PPO updates (overrides the preset)")
+    p.add_argument("--seed", type=int, default=None, help="PRNG seed")
+    p.add_argument("--no-export", action="store_true", help="skip writing DIR/export at the end")
+    if "-h" in argv or "--help" in argv:
+        import envs_mjx
+        from genjax.rl.ppo import PPOConfig
+
+        skill = next((a for a in argv if not a.startswith("-")), "pick")
+        try:
+            env_cls = type(envs_mjx.default_config(skill))
+        except ConfigError:
+            env_cls = type(envs_mjx.default_config("pick"))
+        p.epilog = (
+            _fields_help(f"env config ({skill})", env_cls, "env")
+            + "\n\n"
+            + _fields_help("PPO config", PPOConfig, "ppo")
+        )
+        p.print_help()
+        return 0
+    args = p.parse_args(argv)
+    if args.out is None:
+        args.out = os.path.join("runs", args.skill)
+    try:
+        return _train(args, env_over, ppo_over)
+    except ConfigError as e:
+        print(f"genjax train: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _train(args, env_over: dict, ppo_over: dict) -> int:
+    import jax
+    import numpy as np
+
+    import envs_mjx
+    from envs_mjx.core.config import ConfigError, apply_overrides, to_dict
+    from experiments.manipgen import SKILLS
+    from genjax.rl.ppo import PPOConfig, evaluate, train
+
+    if args.skill not in SKILLS:
+        raise ConfigError(f"skill: no experiment for {args.skill!r} (have: {sorted(SKILLS)})")
+    preset = args.preset or ("full" if _has_gpu() else "quick")
+    exp = SKILLS[args.skill].presets()[preset]
+    env_kw = {**exp["env"], **env_over}
+    ppo_kw = {**exp["ppo"], **ppo_over}
+    if args.impl:
+        env_kw["impl"] = args.impl
+    if args.num_envs:
+        ppo_kw["num_envs"] = args.num_envs
+        ppo_kw["minibatch_size"] = min(
+            int(ppo_kw.get("minibatch_size", 16384)),
+            args.num_envs * int(ppo_kw.get("unroll_length", 32)),
+        )
+    if args.updates:
+        ppo_kw["num_updates"] = args.updates
+    if args.seed is not None:
+        ppo_kw["seed"] = args.seed
+    env_cfg = apply_overrides(envs_mjx.default_config(args.skill), env_kw)
+    ppo_cfg = apply_overrides(PPOConfig(), ppo_kw)
+
+    os.makedirs(args.out, exist_ok=True)
+    cfg_path = os.path.join(args.out, "config.json")
+    record = {
+        "skill": args.skill,
+        "preset": preset,
+        "env": to_dict(env_cfg),
+        "ppo": to_dict(ppo_cfg),
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+    }
+    if args.resume and os.path.exists(cfg_path):
+        with open(cfg_path) as f:
+            old = json.load(f)
+        for part in ("env", "ppo"):
+            for k, v in record[part].items():
+                if k in ("num_updates", "eval_every", "checkpoint_every", "updates_per_call"):
+                    continue
+                if json.loads(json.dumps(v)) != old.get(part, {}).get(k, v):
+                    raise ConfigError(f"{k}: differs from the run being resumed in {args.out}")
+    _write_json_atomic(cfg_path, record)
+
+    print(
+        f"[genjax] training {args.skill} preset={preset} envs={ppo_cfg.num_envs} "
+        f"updates={ppo_cfg.updates_total()} backend={jax.default_backend()} out={args.out}",
+        flush=True,
+    )
+    env = envs_mjx.make(args.skill, config=env_cfg)
+    total = (
+        ppo_cfg.updates_total() * ppo_cfg.num_envs * ppo_cfg.unroll_length * ppo_cfg.action_repeat
+    )
+    log = _RunLogger(args.out, total, args.resume)
+    t0 = time.time()
+    try:
+        result = train(
+            env,
+            ppo_cfg,
+            progress_fn=log,
+            checkpoint_dir=os.path.abspath(os.path.join(args.out, "checkpoints")),
+            resume=args.resume,
+        )
+    finally:
+        log.close()
+    train_s = time.time() - t0
+
+    # Final evaluation on held-out initial states (reset keys no training reset used): the
+    # trainer's own end-of-run evaluation when it ran one, else a separate pass.
+    n_eval = ppo_cfg.num_eval_episodes
+    ev = {k: v for k, v in result.metrics.items() if k.startswith("eval/")}
+    if not ev:
+        n_eval = 16
+        eval_env = envs_mjx.wrap_for_training(env)
+        policy = result.make_policy(result.params, True)
+        ev = evaluate(eval_env, policy, n_eval, jax.random.PRNGKey(10_000 + ppo_cfg.seed))
+    ev = {k: float(np.asarray(v)) for k, v in ev.items()}
+    summary = {"train_wall_s": round(train_s, 1), "env_steps": total, **ev}
+    _write_json_atomic(os.path.join(args.out, "eval.json"), summary)
+    print(
+        f"[genjax] final evaluation over {n_eval} held-out episodes: "
+        f"success_rate={ev.get('eval/success_rate', float('nan')):.3f} "
+        f"return={ev.get('eval/episode_reward', float('nan')):.2f} ({train_s:.0f} s training)",
+        flush=True,
+    )
+    if not args.no_export:
+        _export(args.out, os.path.join(args.out, "export"), result=result, env=env)
+    return 0
+
+
+def _export(run_dir: str, out: str, result=None, env=None) -> str:
+    from genjax.export import export_policy
+
+    with open(os.path.join(run_dir, "config.json")) as f:
+        record = json.load(f)
+    if result is None:
+        import envs_mjx
+        from envs_mjx.core.config import from_dict
+        from genjax.rl.ppo import PPOConfig
+        from genjax.rl.ppo.train import restore_policy
+
+        env_cfg = from_dict(type(envs_mjx.default_config(record["skill"])), record["env"])
+        ppo_cfg = from_dict(PPOConfig, record["ppo"])
+        env = envs_mjx.make(record["skill"], config=env_cfg)
+        result = restore_policy(os.path.abspath(os.path.join(run_dir, "checkpoints")), env, ppo_cfg)
+    obs_stats, policy_vars = result.params
+    path = export_policy(
+        out,
+        policy_vars,
+        obs_stats,
+        result.networks.config,
+        int(env.observation_size),
+        int(env.action_size),
+        metadata={
+            "skill": record["skill"],
+            "env_config": record["env"],
+            "preset": record.get("preset"),
+        },
+    )
+    print(f"[genjax] exported policy to {path}", flush=True)
+    return path
+
+
+def cmd_export(argv: list[str]) -> int:
+    from envs_mjx.core.config import ConfigError
+
+    p = argparse.ArgumentParser(
+        prog="genjax export",
+        description="Export a trained run's policy (jax.export + safetensors + JSON).",
+    )
+    p.add_argument("run_dir", help="a `genjax train` output directory")
+    p.add_argument("--out", required=True, help="export directory")
+    args = p.parse_args(argv)
+    if not os.path.exists(os.path.join(args.run_dir, "config.json")):
+        print(f"genjax export: error: run_dir: no config.json in {args.run_dir}", file=sys.stderr)
+        return 2
+    try:
+        _export(args.run_dir, args.out)
+    except (ConfigError, FileNotFoundError) as e:
+        print(f"genjax export: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def cmd_bench(argv: list[str]) -> int:
+    from envs_mjx.core.config import ConfigError
+
+    argv, env_over, _ = _split_field_flags(argv)
+    p = argparse.ArgumentParser(prog="genjax bench", description="Throughput benchmarks.")
+    p.add_argument("what", choices=("env",), help="what to benchmark")
+    p.add_argument("name", help="registered env, e.g. pick")
+    p.add_argument("--num-envs", default="1024", help="parallel worlds; a comma list runs several sizes")
+    p.add_argument("--steps", type=int, default=100, help="env steps per timed scan")
+    p.add_argument("--repeats", type=int, default=3, help="timed repeats (best is reported)")
+    p.add_argument("--json", default=None, help="write the result here (atomically)")
+    args = p.parse_args(argv)
+    import envs_mjx
+    from genjax.bench import bench_env, write_json
+
+    try:
+        sizes = [int(v) for v in str(args.num_envs).split(",") if v.strip()]
+    except ValueError:
+        print(f"genjax bench: error: num_envs: expected integers, got {args.num_envs!r}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        env = envs_mjx.make(args.name, **env_over)
+    except ConfigError as e:
+        print(f"genjax bench: error: {e}", file=sys.stderr)
+        return 2
+    build_s = time.perf_counter() - t0
+    results = []
+    for n in sizes:
+        res = bench_env(args.name, n, args.steps, args.repeats, env=env)
+        res["overrides"] = dict(env_over)
+        res["build_s"] = round(build_s, 2)
+        results.append(res)
+        print(json.dumps(res), flush=True)
+        if args.json:  # rewritten after every size: partial results survive a lost machine
+            write_json(results[0] if len(sizes) == 1 else {"results": results}, args.json)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    cmds = {"train": cmd_train, "export": cmd_export, "bench": cmd_bench}
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:
+        print(__doc__.strip())
+        return 0 if (not argv or argv[0] in ("-h", "--help")) else 2
+    return cmds[argv[0]](argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Checkpoints: atomic Orbax save/restore, keep-last-k, and bit-exact kill/resume of PPO."""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_ppo_pointmass import PointMass, small_config
+
+from genjax.checkpoint import Checkpointer, restore_latest, save_checkpoint
+from genjax.rl.ppo import train
+
+
+def _assert_trees_equal(a, b):
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(la, lb, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_save_restore_keep_last(tmp_path):
+    tree = {
+        "w": jnp.arange(6.0).reshape(2, 3),
+        "n": (jnp.int32(7), jnp.zeros(2, jnp.uint32)),
+        "key": jax.random.key(3),
+    }
+    ckpt = Checkpointer(tmp_path, keep=2)
+    for step in (1, 2, 3):
+        ckpt.save(
+            step,
+            jax.tree.map(lambda x, s=step: x + s if x.dtype == jnp.float32 else x, tree),
+            {"step": step},
+        )
+    assert ckpt.all_steps() == [2, 3]
+    ckpt.close()
+    assert not any("tmp" in name for name in os.listdir(tmp_path))  # no half-written steps
+    step, restored, meta = restore_latest(tmp_path, target=tree)
+    assert step == 3 and meta == {"step": 3}
+    np.testing.assert_array_equal(restored["w"], np.arange(6.0).reshape(2, 3) + 3)
+    assert jax.dtypes.issubdtype(restored["key"].dtype, jax.dtypes.prng_key)
+    step, flat, _ = restore_latest(tmp_path)  # no target: {key path: array}
+    np.testing.assert_array_equal(flat["['n'][0]"], 7)
+    assert restore_latest(tmp_path / "missing") is None
+    save_checkpoint(tmp_path / "one", 5, {"a": jnp.ones(2)})
+    assert restore_latest(tmp_path / "one")[0] == 5
+
+
+class _Killed(Exception):
+    pass
+
+
+def test_kill_and_resume_is_bit_exact(tmp_path):
+    config = small_config(num_updates=4, updates_per_call=2, checkpoint_every=2)
+    straight = train(PointMass(), config)
+
+    def kill_after_first_call(step, metrics):
+        if metrics["update"] >= 2:
+            raise _Killed  # the checkpoint of update 2 is already on disk
+
+    with pytest.raises(_Killed):
+        train(PointMass(), config, kill_after_first_call, checkpoint_dir=str(tmp_path), resume=True)
+    assert Checkpointer(tmp_path).all_steps() == [2]
+    seen = []
+    resumed = train(
+        PointMass(), config, lambda s, m: seen.append(s), checkpoint_dir=str(tmp_path), resume=True
+    )
+    assert seen == [4 * 64 * 16]  # only the remaining call ran
+    assert int(resumed.state.update_step) == 4
+    _assert_trees_equal(straight.state, resumed.state)
+    for name in ("loss/policy", "loss/value", "kl", "lr"):
+        assert straight.metrics[name] == resumed.metrics[name]
+    assert Checkpointer(tmp_path).all_steps() == [2, 4]
+    # A resumed run with different shapes is refused, naming the field.
+    from envs_mjx.core.config import ConfigError
+
+    with pytest.raises(ConfigError, match="^num_envs:"):
+        train(
+            PointMass(),
+            small_config(num_envs=32, minibatch_size=128, num_updates=6),
+            checkpoint_dir=str(tmp_path),
+            resume=True,
+        )
+
+
+def test_zero_size_leaves_round_trip(tmp_path):
+    """mjx.Data of a scene without mocap bodies has (0, 3) arrays; Orbax cannot store them."""
+    tree = {"a": jnp.arange(3.0), "empty": jnp.zeros((0, 3)), "key": jax.random.key(1)}
+    save_checkpoint(tmp_path / "c", 1, tree)
+    ckpt = Checkpointer(tmp_path / "c")
+    out, _ = ckpt.restore(1, tree)
+    assert out["empty"].shape == (0, 3)
+    np.testing.assert_array_equal(out["a"], tree["a"])
+    np.testing.assert_array_equal(jax.random.key_data(out["key"]), jax.random.key_data(tree["key"]))
+    flat, _ = ckpt.restore(1)
+    assert flat["['empty']"].shape == (0, 3)
+    ckpt.close()

@@ -1,0 +1,78 @@
+"""`genjax` CLI end to end on a tiny pick run: outputs, resume, export round trip, errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from genjax import cli
+
+TINY = ["--num-envs", "4", "--env.grasp_check", "false", "--env.num_clutter", "0",
+        "--env.num_obstacles", "0", "--env.grasp_candidates", "64", "--env.episode_length", "6",
+        "--env.close_steps", "2", "--env.lift_steps", "2", "--ppo.unroll_length", "4",
+        "--ppo.minibatch_size", "16", "--ppo.num_epochs", "1", "--ppo.updates_per_call", "1",
+        "--ppo.checkpoint_every", "1", "--ppo.num_eval_episodes", "4",
+        "--ppo.network.policy_hidden", "16,16", "--ppo.network.value_hidden", "16,16"]
+
+
+def test_bad_values_fail_with_one_line_naming_the_field(capsys):
+    assert cli.main(["train", "pick", "--out", "/tmp/never", "--env.object_x", "0.9,0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "object_x:" in err[0]
+    assert cli.main(["train", "pick", "--out", "/tmp/never", "--ppo.num_envs", "many"]) == 2
+    assert "num_envs:" in capsys.readouterr().err
+    assert cli.main(["train", "pick", "--out", "/tmp/never", "--env.no_such_field", "1"]) == 2
+    assert "no_such_field:" in capsys.readouterr().err
+
+
+def test_help_lists_field_docs(capsys):
+    assert cli.main(["train", "pick", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "--env.num_clutter" in out and "clutter capsules per world" in out
+    assert "--ppo.kl_threshold" in out and "adaptive-lr KL target" in out
+
+
+def test_train_resume_export_round_trip(tmp_path):
+    run = str(tmp_path / "run")
+    assert cli.main(["train", "pick", "--preset", "quick", "--out", run, "--updates", "2", *TINY]) == 0
+    for name in ("config.json", "metrics.jsonl", "curve.png", "eval.json", "export/policy.json"):
+        assert os.path.exists(os.path.join(run, name)), name
+    assert os.listdir(os.path.join(run, "tensorboard"))
+    steps = sorted(int(s) for s in os.listdir(os.path.join(run, "checkpoints")) if s.isdigit())
+    assert steps[-1] == 2
+    lines = [json.loads(x) for x in open(os.path.join(run, "metrics.jsonl"))]
+    assert [r["update"] for r in lines] == [1.0, 2.0]
+    ev = json.load(open(os.path.join(run, "eval.json")))
+    assert 0.0 <= ev["eval/success_rate"] <= 1.0
+
+    # Resume continues at update 3 (a killed run restarts from its newest checkpoint).
+    assert cli.main(["train", "pick", "--preset", "quick", "--out", run, "--updates", "3", "--resume", *TINY]) == 0
+    lines = [json.loads(x) for x in open(os.path.join(run, "metrics.jsonl"))]
+    assert [r["update"] for r in lines] == [1.0, 2.0, 3.0]
+
+    # `genjax export` from the checkpoint equals the export written at the end of training.
+    out = str(tmp_path / "exported")
+    assert cli.main(["export", run, "--out", out]) == 0
+    from genjax.export import load_policy
+
+    a, b = load_policy(out), load_policy(os.path.join(run, "export"))
+    obs = np.random.default_rng(0).normal(size=(5, a.config["obs_size"])).astype(np.float32)
+    np.testing.assert_allclose(np.asarray(a(obs)), np.asarray(b(obs)), atol=1e-6)
+    assert np.asarray(a(obs)).shape == (5, 6)
+
+    # A changed env config cannot silently resume the run.
+    assert cli.main(["train", "pick", "--out", run, "--resume", *TINY, "--env.init_radius", "0.2"]) == 2
+
+
+@pytest.mark.slow
+def test_console_script_quick_preset(tmp_path):
+    """The README's main job (quick preset on CPU), as a user runs it."""
+    r = subprocess.run([sys.executable, "-m", "genjax.cli", "train", "pick", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=3600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "final evaluation" in r.stdout

@@ -1,0 +1,158 @@
+"""Env contract and wrappers on a tiny pure-JAX env: truncation vs termination, auto-reset
+with fresh randomness, batched terminal phase, config errors, registry."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs_mjx
+from envs_mjx.core import AutoResetWrapper, EpisodeWrapper, State, VmapWrapper, wrap_for_training
+from envs_mjx.core.config import ConfigError, apply_overrides, field, from_dict, to_dict
+from envs_mjx.core.env import Env
+
+
+class Counter(Env):
+    """x starts at a random value in [0, 1); each step adds the action; the task terminates
+    at x > 10 and, with `horizon`, runs a terminal phase (x *= 100) at t == horizon."""
+
+    def __init__(self, horizon: int | None = None):
+        self.horizon = horizon
+        self.has_terminal_phase = horizon is not None
+        self.mjx_model = jnp.ones(())  # stands in for the model (randomisation test)
+
+    def reset(self, key):
+        key, sub = jax.random.split(key)
+        x = jax.random.uniform(sub) * self.mjx_model
+        info = {"rng": key, "t": jnp.zeros((), jnp.int32), "terminal_pending": jnp.zeros((), bool),
+                "terminal_calls": jnp.zeros((), jnp.int32), "truncation": jnp.zeros(())}
+        return State(data={"x": x}, obs=jnp.stack([x]), reward=jnp.zeros(()), done=jnp.zeros(()),
+                     metrics={"x": x}, info=info)
+
+    def policy_step(self, state, action):
+        x = state.data["x"] + action[0]
+        t = state.info["t"] + 1
+        pending = (t == self.horizon) if self.horizon else jnp.zeros((), bool)
+        done = jnp.where((x > 10) | pending, 1.0, 0.0)
+        info = {**state.info, "t": t, "terminal_pending": pending}
+        return state.replace(data={"x": x}, obs=jnp.stack([x]), reward=action[0], done=done,
+                             metrics={"x": x}, info=info)
+
+    def terminal_phase(self, state):
+        info = {**state.info, "terminal_pending": jnp.zeros((), bool),
+                "terminal_calls": state.info["terminal_calls"] + 1}
+        return state.replace(reward=state.reward + 100.0, info=info)
+
+    @property
+    def action_size(self):
+        return 1
+
+
+def test_episode_wrapper_truncation_vs_termination():
+    env = EpisodeWrapper(Counter(), episode_length=3)
+    s = env.reset(jax.random.PRNGKey(0))
+    for _ in range(3):
+        s = env.step(s, jnp.array([1.0]))
+    assert float(s.done) == 1.0 and float(s.info["truncation"]) == 1.0  # time limit
+    s = env.reset(jax.random.PRNGKey(0))
+    s = env.step(s, jnp.array([20.0]))
+    assert float(s.done) == 1.0 and float(s.info["truncation"]) == 0.0  # terminal state
+    assert float(s.info["episode_metrics"]["sum_reward"]) == 20.0
+
+
+def test_auto_reset_draws_fresh_states_and_keeps_final_step():
+    env = wrap_for_training(Counter(), episode_length=2)
+    keys = jax.random.split(jax.random.PRNGKey(1), 4)
+    s0 = jax.jit(env.reset)(keys)
+    step = jax.jit(env.step)
+    s1 = step(s0, jnp.ones((4, 1)))
+    s2 = step(s1, jnp.ones((4, 1)))
+    np.testing.assert_array_equal(s2.done, 1.0)
+    np.testing.assert_array_equal(s2.info["truncation"], 1.0)
+    # final_obs holds the pre-reset observation: x0 + 2; obs is a fresh start in [0, 1).
+    np.testing.assert_allclose(s2.info["final_obs"][:, 0], s0.obs[:, 0] + 2.0, rtol=1e-6)
+    assert np.all(np.asarray(s2.obs[:, 0]) < 1.0)
+    assert not np.allclose(s2.obs, s0.obs)  # new randomness, not the first state again
+    np.testing.assert_allclose(s2.info["episode_metrics"]["sum_reward"], 2.0)
+    assert np.all(np.asarray(s2.info["steps"]) == 0)  # the reset world starts a new episode
+    s3 = step(s2, jnp.ones((4, 1)))
+    assert np.all(np.asarray(s3.info["steps"]) == 1)
+    np.testing.assert_allclose(s3.info["episode_metrics"]["sum_reward"], 1.0)
+
+
+def test_batched_terminal_phase_runs_once_per_episode():
+    env = wrap_for_training(Counter(horizon=3), episode_length=3)
+    s = env.reset(jax.random.split(jax.random.PRNGKey(2), 3))
+    step = jax.jit(env.step)
+    rewards = []
+    for _ in range(3):
+        s = step(s, jnp.ones((3, 1)))
+        rewards.append(np.asarray(s.reward))
+    np.testing.assert_allclose(rewards[0], 1.0)
+    np.testing.assert_allclose(rewards[2], 101.0)  # success bonus added by the terminal phase
+    np.testing.assert_allclose(s.info["episode_metrics"]["sum_reward"], 103.0)
+    np.testing.assert_array_equal(s.info["truncation"], 0.0)  # the task terminated itself
+
+
+def test_unbatched_step_runs_terminal_phase():
+    env = Counter(horizon=2)
+    s = env.reset(jax.random.PRNGKey(0))
+    s = jax.jit(env.step)(s, jnp.array([1.0]))
+    assert int(s.info["terminal_calls"]) == 0
+    s = jax.jit(env.step)(s, jnp.array([1.0]))
+    assert int(s.info["terminal_calls"]) == 1 and float(s.reward) == 101.0
+
+
+def test_vmap_wrapper_per_world_randomisation():
+    def randomize(model, keys):
+        scale = jax.vmap(lambda k: 1.0 + jax.random.uniform(k) * 0.0 + 0.0)(keys)
+        scale = scale * jnp.arange(1, keys.shape[0] + 1)
+        return scale, 0
+
+    env = VmapWrapper(Counter(), randomization_fn=randomize, num_worlds=3)
+    s = env.reset(jax.random.split(jax.random.PRNGKey(0), 3))
+    s_plain = VmapWrapper(Counter()).reset(jax.random.split(jax.random.PRNGKey(0), 3))
+    np.testing.assert_allclose(s.obs[:, 0], s_plain.obs[:, 0] * jnp.array([1.0, 2.0, 3.0]), rtol=1e-6)
+    with pytest.raises(ValueError, match="num_worlds"):
+        VmapWrapper(Counter(), randomization_fn=randomize)
+
+
+def test_autoreset_observation_size_and_action_size_forwarded():
+    env = AutoResetWrapper(VmapWrapper(EpisodeWrapper(Counter(), 5)))
+    assert env.observation_size == 1 and env.action_size == 1
+    assert env.episode_length == 5 and isinstance(env.unwrapped, Counter)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Cfg:
+    n: int = field(3, doc="a count", low=1)
+    mode: str = field("a", doc="a mode", choices=("a", "b"))
+    xs: tuple[float, ...] = field((0.1, 0.2), doc="a range")
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ConfigError, match=r"^n: must be >= 1"):
+        apply_overrides(_Cfg(), {"n": 0})
+    with pytest.raises(ConfigError, match=r"^n: expected an integer"):
+        apply_overrides(_Cfg(), {"n": "three"})
+    with pytest.raises(ConfigError, match=r"^mode: must be one of"):
+        apply_overrides(_Cfg(), {"mode": "c"})
+    with pytest.raises(ConfigError, match=r"^bogus: unknown field"):
+        apply_overrides(_Cfg(), {"bogus": 1})
+    cfg = apply_overrides(_Cfg(), {"n": "7", "xs": "0.5,0.6"})
+    assert cfg.n == 7 and cfg.xs == (0.5, 0.6)
+    assert from_dict(_Cfg, to_dict(cfg)) == cfg
+
+
+def test_registry_and_make_errors():
+    assert "pick" in envs_mjx.registered()
+    with pytest.raises(ConfigError, match=r"^env: unknown env 'nope'"):
+        envs_mjx.make("nope")
+    with pytest.raises(ConfigError, match=r"^object_x: "):
+        envs_mjx.make("pick", object_x=(0.7, 0.3))
+    with pytest.raises(ConfigError, match=r"^impl: must be one of"):
+        envs_mjx.make("pick", impl="cuda")

@@ -1,0 +1,111 @@
+"""The pick skill: jit+vmap shapes/finiteness, initial-state distribution, reward-term golden
+values, success detector golden cases (scripted close+lift)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs_mjx
+from envs_mjx.skills.pick import REWARD_TERMS, _reward_grasp_keypoint, multi_scale
+
+B = 4
+
+
+@pytest.fixture(scope="module")
+def rollout(pick_env):
+    benv = envs_mjx.wrap_for_training(pick_env)
+    s0 = jax.jit(benv.reset)(jax.random.split(jax.random.PRNGKey(0), B))
+    a = jax.random.uniform(jax.random.PRNGKey(1), (B, 6), minval=-1, maxval=1)
+    s1 = jax.jit(benv.step)(s0, a)
+    return s0, s1
+
+
+def test_shapes_match_observation_size(pick_env, rollout):
+    s0, s1 = rollout
+    n = pick_env.observation_size
+    # 3+4+6+3+4+48+2+2 + 2 clutter*2 + 1 obstacle*5 + 5 reward terms + 1 last-step flag
+    assert n == 3 + 4 + 6 + 3 + 4 + 48 + 2 + 2 + 4 + 5 + 5 + 1
+    shape = jax.eval_shape(pick_env.reset, jax.random.PRNGKey(0)).obs.shape
+    assert shape == (n,)
+    assert s0.obs.shape == s1.obs.shape == (B, n)
+    assert pick_env.action_size == 6
+    for s in (s0, s1):
+        assert np.all(np.isfinite(s.obs)) and np.all(np.isfinite(s.reward))
+        assert np.all(np.isfinite(s.data.qpos)) and np.all(np.isfinite(s.data.qvel))
+    assert set(f"reward/{k}" for k in REWARD_TERMS) <= set(s1.metrics)
+
+
+def test_initial_state_distribution(pick_env, rollout):
+    s0, _ = rollout
+    cfg = pick_env.config
+    obj = np.asarray(s0.obs[:, 13:16])
+    tcp = np.asarray(s0.obs[:, 0:3])
+    assert np.all((obj[:, 0] >= cfg.object_x[0]) & (obj[:, 0] <= cfg.object_x[1]))
+    assert np.all((obj[:, 1] >= cfg.object_y[0]) & (obj[:, 1] <= cfg.object_y[1]))
+    top = obj + np.array([0.0, 0.0, pick_env._top_height])
+    dist = np.linalg.norm(tcp - top, axis=-1)
+    ik_err = np.asarray(s0.info["ik_error"])
+    ok = ik_err < 1e-2
+    assert ok.mean() >= 0.75  # reachable starts: IK converged
+    lo, hi = cfg.init_radius, cfg.init_radius + cfg.init_tolerance
+    assert np.all((dist[ok] >= lo - 0.01) & (dist[ok] <= hi + 0.01))
+    assert np.all(tcp[:, 2] > top[:, 2])  # above the object (half-sphere)
+    # Gripper z axis points at the object: recover it from the TCP quaternion.
+    from envs_mjx.robots.panda.kinematics import quat_to_mat
+
+    z = np.asarray(jax.vmap(quat_to_mat)(s0.obs[:, 3:7]))[:, :, 2]
+    to_obj = (obj - tcp) / np.linalg.norm(obj - tcp, axis=-1, keepdims=True)
+    assert np.all(np.sum(z * to_obj, -1)[ok] > 0.98)
+    np.testing.assert_allclose(s0.data.qpos[:, 7:9], 0.04, rtol=1e-6)  # fingers open
+
+
+def test_multi_scale_and_reward_golden():
+    # ms(-1, 0.01) = mean(e^-0.01, e^-0.1, e^-1, e^-10) = (0.990050+0.904837+0.367879+0.0000454)/4
+    assert float(multi_scale(-1.0, jnp.array(0.01))) == pytest.approx(0.565703, abs=1e-6)
+    # Gripper exactly at a pre-grasp pose -> distance 0; 1 cm along x -> 0.01 for every key-point.
+    rot = jnp.eye(3)
+    grasps_p, grasps_r = jnp.array([[0.5, 0.0, 0.1], [0.0, 0.0, 1.0]]), jnp.stack([rot, rot])
+    assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.1]), rot, grasps_p, grasps_r)) == pytest.approx(0.0, abs=1e-7)
+    assert float(_reward_grasp_keypoint(jnp.array([0.51, 0.0, 0.1]), rot, grasps_p, grasps_r)) == pytest.approx(0.01, abs=1e-6)
+
+
+def test_reward_weighted_sum_golden(pick_env):
+    terms = {"grasp_keypoint": jnp.array(0.01), "object_moved": jnp.array(0.1),
+             "finger_offset": jnp.array(0.005), "dir_change": jnp.array(0.02),
+             "contact_force": jnp.array(11.0)}
+    # 0.565703 * e^-0.3 * e^-0.1 - 5*0.02 - 0.01*(11-1) = 0.379202 - 0.1 - 0.1
+    assert float(pick_env._reward(terms)) == pytest.approx(0.379202 - 0.2, abs=1e-5)
+    terms["contact_force"] = jnp.array(0.5)  # forces under 1 N are free
+    assert float(pick_env._reward(terms)) == pytest.approx(0.379202 - 0.1, abs=1e-5)
+
+
+def test_success_detector_golden(pick_env):
+    """A top-down grasp across the object's narrow side lifts it (success); the same grasp
+    15 cm above the object closes on air (no success)."""
+    ext = np.asarray(pick_env.asset.extents)
+    # Close along the object's shorter horizontal axis: the gripper y axis is that axis.
+    y = np.array([1.0, 0.0, 0.0]) if ext[0] < ext[1] else np.array([0.0, 1.0, 0.0])
+    z = np.array([0.0, 0.0, -1.0])
+    x = np.cross(y, z)
+    rot = jnp.asarray(np.stack([x, y, z], axis=1), jnp.float32)
+    check = jax.jit(jax.vmap(pick_env.scripted_grasp_success))
+    pos = jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.15]], jnp.float32)
+    ok = np.asarray(check(pos, jnp.stack([rot, rot])))
+    assert ok.tolist() == [True, False]
+
+
+def test_pick_scene_builds_with_either_franka_source():
+    """The PyPI fallback Franka drops into the same scene with the same observation layout
+    and a home posture whose TCP matches the menagerie home pose."""
+    from conftest import SOURCES
+
+    for source in SOURCES:
+        env = envs_mjx.make("pick", robot_source=source, grasp_check=False, grasp_candidates=32)
+        assert env.scene.source.name == source
+        assert env.observation_size == 98 and env.action_size == 6
+        p, r = env.kin.fk(env.q_home)
+        np.testing.assert_allclose(p, [0.5545, 0.0, 0.5245], atol=2e-3)
+        np.testing.assert_allclose(r[:, 2], [0.0, 0.0, -1.0], atol=2e-3)

@@ -1,0 +1,153 @@
+"""A tiny pure-JAX env following the `envs_mjx` contract, and PPO learning it.
+
+`PointMass`: a 2-D point in [-1.5, 1.5]^2 steered by a velocity command toward a random
+goal. Reaching within 0.1 of the goal *terminates* (success); the time limit *truncates*.
+Other PPO tests import this module (pytest puts `tests/` on `sys.path`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from envs_mjx.core.env import Env, State
+
+GOAL_RADIUS = 0.1
+SPEED = 0.1
+
+
+class PointMass(Env):
+    """obs float32 [6] = (pos, goal, goal - pos); action float32 [2] velocity in [-1, 1]."""
+
+    def __init__(self, episode_length: int = 40):
+        self._length = episode_length
+
+    def reset(self, key: jax.Array) -> State:
+        key, k_pos, k_goal = jax.random.split(key, 3)
+        pos = jax.random.uniform(k_pos, (2,), minval=-1.0, maxval=1.0)
+        goal = jax.random.uniform(k_goal, (2,), minval=-1.0, maxval=1.0)
+        data = {"pos": pos, "goal": goal}
+        dist = jnp.linalg.norm(goal - pos)
+        return State(
+            data=data,
+            obs=self._obs(data),
+            reward=jnp.zeros(()),
+            done=jnp.zeros(()),
+            metrics={"success": jnp.zeros(()), "dist": dist},
+            info={"rng": key},
+        )
+
+    def policy_step(self, state: State, action: jax.Array) -> State:
+        a = jnp.clip(action, -1.0, 1.0)
+        pos = jnp.clip(state.data["pos"] + SPEED * a, -1.5, 1.5)
+        goal = state.data["goal"]
+        prev = jnp.linalg.norm(goal - state.data["pos"])
+        dist = jnp.linalg.norm(goal - pos)
+        success = (dist < GOAL_RADIUS).astype(jnp.float32)
+        reward = 10.0 * (prev - dist) + success
+        data = {"pos": pos, "goal": goal}
+        return state.replace(
+            data=data,
+            obs=self._obs(data),
+            reward=reward,
+            done=success,
+            metrics={"success": success, "dist": dist},
+            info={**state.info, "rng": jax.random.split(state.info["rng"])[0]},
+        )
+
+    @staticmethod
+    def _obs(data: dict) -> jax.Array:
+        return jnp.concatenate([data["pos"], data["goal"], data["goal"] - data["pos"]])
+
+    @property
+    def action_size(self) -> int:
+        return 2
+
+    @property
+    def episode_length(self) -> int:
+        return self._length
+
+
+def small_config(**overrides):
+    """A PPOConfig sized for CPU tests."""
+    from envs_mjx.core.config import apply_overrides
+    from genjax.rl.ppo import PPOConfig
+
+    base = {
+        "num_envs": 64,
+        "unroll_length": 16,
+        "minibatch_size": 256,
+        "num_epochs": 4,
+        "num_updates": 4,
+        "updates_per_call": 2,
+        "learning_rate": 3e-3,
+        "network.policy_hidden": (32, 32),
+        "network.value_hidden": (32, 32),
+        "checkpoint_every": 2,
+    }
+    base.update(overrides)
+    return apply_overrides(PPOConfig(), base)
+
+
+def test_pointmass_contract():
+    from envs_mjx.core.wrappers import wrap_for_training
+
+    env = wrap_for_training(PointMass(episode_length=5), None)
+    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
+    step = jax.jit(env.step)
+    for _ in range(5):
+        state = step(state, jnp.zeros((3, 2)))
+    # Zero action never reaches the goal: all truncate at t=5 and hold the final obs.
+    assert state.obs.shape == (3, 6)
+    assert jnp.all(state.info["truncation"] == 1.0)
+    assert jnp.all(state.info["episode_metrics"]["length"] == 5.0)
+
+
+def test_ppo_learns_pointmass():
+    from genjax.rl.ppo import evaluate, train
+
+    history = []
+    config = small_config(
+        num_envs=128,
+        minibatch_size=512,
+        num_updates=40,
+        updates_per_call=10,
+        num_eval_episodes=256,
+    )
+    result = train(PointMass(), config, progress_fn=lambda s, m: history.append((s, m)))
+    assert len(history) == 4 and history[-1][0] == 40 * 128 * 16
+    m = result.metrics
+    for name in ("loss/policy", "loss/value", "kl", "lr", "time/sps", "episode/reward"):
+        assert name in m and jnp.isfinite(m[name]), name
+    assert m["eval/success_rate"] > 0.9, m
+    # The public evaluate() on the returned policy agrees with the in-training evaluation.
+    from envs_mjx.core.wrappers import wrap_for_training
+
+    policy = result.make_policy(result.params, deterministic=True)
+    ev = evaluate(wrap_for_training(PointMass(), None), policy, 256, jax.random.PRNGKey(1))
+    assert ev["eval/success_rate"] > 0.9 and ev["eval/num_episodes"] == 256
+
+
+@pytest.mark.parametrize(
+    "override, name",
+    [
+        ({"gamma": 1.5}, "gamma"),
+        ({"lr_schedule": "cosine"}, "lr_schedule"),
+        ({"num_envs": "many"}, "num_envs"),
+        ({"network.activation": "gelu"}, "activation"),
+    ],
+)
+def test_bad_config_names_field(override, name):
+    from envs_mjx.core.config import ConfigError
+
+    with pytest.raises(ConfigError, match=rf"^{name}:"):
+        small_config(**override)
+
+
+def test_cross_field_config_error():
+    from envs_mjx.core.config import ConfigError
+    from genjax.rl.ppo import train
+
+    with pytest.raises(ConfigError, match=r"^minibatch_size:"):
+        train(PointMass(), small_config(minibatch_size=300))

@@ -266,12 +266,14 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     log = _RunLogger(args.out, total, args.resume)
     t0 = time.time()
     try:
+        rand = env.randomization_fn() if hasattr(env, "randomization_fn") else None
         result = train(
             env,
             ppo_cfg,
             progress_fn=log,
             checkpoint_dir=os.path.abspath(os.path.join(args.out, "checkpoints")),
             resume=args.resume,
+            randomization_fn=rand,
         )
     finally:
         log.close()

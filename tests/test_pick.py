@@ -109,3 +109,28 @@ def test_pick_scene_builds_with_either_franka_source():
         p, r = env.kin.fk(env.q_home)
         np.testing.assert_allclose(p, [0.5545, 0.0, 0.5245], atol=2e-3)
         np.testing.assert_allclose(r[:, 2], [0.0, 0.0, -1.0], atol=2e-3)
+
+
+def test_domain_randomization_fields_per_world():
+    import dataclasses
+
+    from mujoco import mjx
+
+    env = envs_mjx.make("pick", grasp_check=False, grasp_candidates=32, num_clutter=0,
+                        num_obstacles=0, domain_randomization=True)
+    fn = env.randomization_fn()
+    model, axes = fn(env.mjx_model, jax.random.split(jax.random.PRNGKey(0), 5))
+    m = env.mj_model
+    obj = m.body("object").id
+    mass = np.asarray(model.body_mass[:, obj])
+    assert mass.shape == (5,) and len(np.unique(mass)) == 5
+    assert np.all((mass >= 0.8 * m.body_mass[obj] - 1e-6) & (mass <= 1.2 * m.body_mass[obj] + 1e-6))
+    pad = m.geom("left_finger_pad1").id
+    f = np.asarray(model.geom_friction[:, pad, 0])
+    assert np.all((f >= 0.8) & (f <= 1.2)) and len(np.unique(f)) == 5
+    assert axes.body_mass == 0 and axes.geom_friction == 0 and axes.geom_size is None
+    # The batched model steps under vmap with these in_axes.
+    d = mjx.make_data(env.mjx_model)
+    out = jax.vmap(lambda mm: mjx.forward(mm, d), in_axes=(axes,))(model)
+    assert out.qpos.shape == (5, m.nq)
+    assert not dataclasses.is_dataclass(fn)

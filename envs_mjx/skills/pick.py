@@ -94,6 +94,7 @@ class PickConfig:
     reward_scales: tuple[float, ...] = field((1.0, 1.0, 1.0, 5.0, 0.01),
                                              doc="scales of (grasp*object*finger product, -, -, dir_change, contact_force)")
     success_bonus: float = field(20.0, doc="reward added on success", low=0.0)
+    domain_randomization: bool = field(False, doc="per-world object friction U(0.6,1.2), object mass x U(0.8,1.2), finger-pad friction U(0.8,1.2)")
     naconmax: int = field(0, doc="warp only: contact buffer over all worlds (0 = 48 per world x 8192)", low=0)
     njmax: int = field(0, doc="warp only: constraint rows per world (0 = auto)", low=0)
 
@@ -213,6 +214,31 @@ class PickEnv(Env):
         g_pos, g_rot = _pad_grasps(np.asarray(grasps.pos), np.asarray(grasps.rot), cfg.num_grasps)
         self._grasp_pos = jnp.asarray(g_pos, jnp.float32)
         self._grasp_rot = jnp.asarray(g_rot, jnp.float32)
+
+    def randomization_fn(self):
+        """Per-world `(mjx_model, keys) -> (batched model, in_axes)` for `VmapWrapper` /
+        `genjax.rl.ppo.train(randomization_fn=...)`; None unless `domain_randomization`."""
+        if not self.config.domain_randomization:
+            return None
+        from envs_mjx.core.randomize import make_randomization_fn
+
+        m = self.mj_model
+        obj_geoms = [m.geom(i).name for i in range(m.ngeom)
+                     if m.geom_bodyid[i] == m.body("object").id and m.geom_contype[i]]
+        pads = [n for n in (m.geom(i).name for i in range(m.ngeom)) if "_pad" in n]
+        obj_fn = make_randomization_fn(m, friction_geoms=obj_geoms, friction_range=(0.6, 1.2),
+                                       mass_bodies=["object"], mass_scale_range=(0.8, 1.2))
+        pad_fn = make_randomization_fn(m, friction_geoms=pads, friction_range=(0.8, 1.2))
+
+        def fn(model, keys):
+            k1, k2 = jax.vmap(lambda k: jax.random.split(k))(keys).transpose(1, 0, 2)
+            batched, axes = obj_fn(model, k1)
+            pad_f = pad_fn(model, k2)[0].geom_friction
+            ids = np.array([m.geom(n).id for n in pads])
+            friction = batched.geom_friction.at[:, ids, 0].set(pad_f[:, ids, 0])
+            return batched.tree_replace({"geom_friction": friction}), axes
+
+        return fn
 
     # ---------------------------------------------------------------- sizes
     @property

@@ -128,17 +128,6 @@ def _yaw_quat(yaw: jax.Array) -> jax.Array:
     return jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
 
 
-def _quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return jnp.array([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])
-
-
 def _look_at(direction: jax.Array, roll: jax.Array) -> jax.Array:
     """Rotation whose z axis is `direction` (unit [3]) with a roll about it."""
     z = direction / jnp.linalg.norm(direction)
@@ -188,7 +177,6 @@ class PickEnv(Env):
         self.gains = ImpedanceGains(kp=tuple(cfg.kp), kd=tuple(cfg.kd))
         # Static indices (numpy, resolved once).
         self._obj_qadr = int(m.jnt_qposadr[m.joint("object_joint").id])
-        self._obj_vadr = int(m.jnt_dofadr[m.joint("object_joint").id])
         self._finger_qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in ("finger_joint1", "finger_joint2")])
         self._clutter_qadr = np.array([m.jnt_qposadr[m.joint(f"clutter{i}_joint").id]
                                        for i in range(cfg.num_clutter)], dtype=np.int64)

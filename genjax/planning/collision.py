@@ -1,0 +1,324 @@
+"""Vectorised Panda collision checking against box and sphere obstacles (JAX, batched).
+
+The Neural MP expert needs "perfect" collision checking at a 1 cm collision distance (thesis
+ch.5), for thousands of joint configurations per call. The robot is a union of spheres fixed
+in link frames (`PANDA_SPHERES`), moved by the JAX forward kinematics of
+`envs_mjx.robots.panda.kinematics`; obstacles are oriented boxes and spheres; a configuration
+is free when every robot sphere keeps `margin` metres from every obstacle and the joints are
+inside their limits. An object held in the hand is a box in the hand frame, covered by a grid
+of spheres and treated as part of the robot. Self-collision is not checked.
+
+Sphere model. Fitted offline to menagerie's `franka_emika_panda/panda.xml` collision meshes
+(`assets/link*.stl`, `hand.stl`, `finger_0.obj`, plus the finger-tip pad boxes): for each body
+the convex hull of its collision geometry (what MuJoCo collides) was sampled (all vertices +
+6000 area-weighted surface points), k-means-clustered into k spheres, each centred at its
+cluster's bounding-box centre with radius = the farthest cluster point (+0.5 mm). Every hull
+sample therefore lies inside some sphere, so the model over-approximates the mesh Panda
+(`tests/test_planning.py` cross-checks it against CPU MuJoCo). Counts: link0 4, link1..4 5
+each, link5 8, link6 6, link7 4, hand 6, each finger 3 (54 spheres). Rows are (x, y, z, r) in
+the body frame, metres. Fingers are placed at a fixed opening (`finger_opening`, per finger).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from envs_mjx.core import config as cfg_lib
+from envs_mjx.robots.panda.kinematics import PandaKinematics, quat_to_mat
+
+#: Robot spheres (x, y, z, radius) in each body frame, metres; see the module docstring.
+PANDA_SPHERES: dict[str, tuple[tuple[float, float, float, float], ...]] = {
+    "link0": (
+        (-0.0089, +0.0011, +0.1021, 0.0827),
+        (-0.0058, -0.0484, +0.0514, 0.0992),
+        (-0.0009, +0.0433, +0.0475, 0.1000),
+        (-0.0978, +0.0008, +0.0539, 0.0983),
+    ),
+    "link1": (
+        (+0.0001, -0.0046, -0.1462, 0.0758),
+        (-0.0030, -0.0387, -0.1029, 0.0894),
+        (+0.0027, -0.0143, -0.0675, 0.0857),
+        (+0.0006, -0.0862, -0.0086, 0.0763),
+        (-0.0000, -0.0222, +0.0010, 0.0828),
+    ),
+    "link2": (
+        (-0.0001, -0.1429, +0.0051, 0.0794),
+        (+0.0059, -0.0792, +0.0196, 0.0842),
+        (-0.0073, -0.1014, +0.0410, 0.0881),
+        (+0.0000, -0.0049, +0.0883, 0.0720),
+        (-0.0000, -0.0050, +0.0138, 0.0837),
+    ),
+    "link3": (
+        (+0.0826, +0.0696, -0.0055, 0.0682),
+        (+0.0618, +0.0174, -0.0793, 0.0772),
+        (+0.0687, +0.0065, +0.0061, 0.0756),
+        (+0.0124, +0.0417, -0.0491, 0.0788),
+        (-0.0095, -0.0020, -0.0640, 0.0832),
+    ),
+    "link4": (
+        (-0.0194, -0.0089, +0.0127, 0.0781),
+        (-0.0043, +0.0097, +0.0635, 0.0742),
+        (-0.0139, +0.0777, +0.0057, 0.0824),
+        (-0.0617, +0.0584, +0.0549, 0.0866),
+        (-0.0972, +0.0646, -0.0071, 0.0827),
+    ),
+    "link5": (
+        (-0.0003, +0.0431, -0.0009, 0.0564),
+        (-0.0008, +0.0909, +0.0141, 0.0583),
+        (+0.0003, +0.0809, -0.0516, 0.0620),
+        (-0.0008, +0.0816, -0.1139, 0.0489),
+        (+0.0184, +0.0505, -0.1695, 0.0617),
+        (-0.0149, +0.0474, -0.1891, 0.0656),
+        (+0.0152, +0.0109, -0.2137, 0.0736),
+        (-0.0159, +0.0021, -0.2142, 0.0734),
+    ),
+    "link6": (
+        (-0.0175, -0.0002, +0.0158, 0.0575),
+        (+0.0242, -0.0172, -0.0054, 0.0673),
+        (+0.0258, +0.0495, +0.0060, 0.0681),
+        (+0.0988, -0.0203, -0.0003, 0.0575),
+        (+0.0546, -0.0043, +0.0355, 0.0610),
+        (+0.0987, +0.0443, +0.0010, 0.0590),
+    ),
+    "link7": (
+        (-0.0178, -0.0164, +0.0794, 0.0454),
+        (+0.0312, -0.0107, +0.0794, 0.0487),
+        (-0.0090, +0.0327, +0.0794, 0.0474),
+        (+0.0465, +0.0452, +0.0794, 0.0451),
+    ),
+    "hand": (
+        (+0.0001, +0.0755, +0.0278, 0.0471),
+        (+0.0002, +0.0491, +0.0440, 0.0456),
+        (-0.0000, +0.0196, +0.0053, 0.0495),
+        (+0.0000, -0.0193, +0.0368, 0.0461),
+        (+0.0001, -0.0618, -0.0007, 0.0508),
+        (+0.0002, -0.0770, +0.0356, 0.0413),
+    ),
+    "finger": (
+        (+0.0050, +0.0106, +0.0398, 0.0178),
+        (-0.0049, +0.0106, +0.0398, 0.0178),
+        (+0.0000, +0.0144, +0.0163, 0.0231),
+    ),
+}
+
+#: Finger body origin in the hand frame (menagerie: both fingers at z = 0.0584 m; the right
+#: finger is the left one turned 180 deg about z, and each slides along its own +y).
+_FINGER_Z = 0.0584
+_CHAIN = ("link1", "link2", "link3", "link4", "link5", "link6", "link7", "hand")
+
+
+@dataclasses.dataclass(frozen=True)
+class CheckerConfig:
+    """Collision-checker settings."""
+
+    margin: float = cfg_lib.field(0.01, doc="Collision distance: robot-obstacle clearance below this is a collision (m).", low=0.0)
+    resolution: float = cfg_lib.field(0.015, doc="Motion checks: max joint change per interpolation step (rad).", low=1e-4, high=0.5)
+    finger_opening: float = cfg_lib.field(0.04, doc="Fixed finger opening per finger during planning (m).", low=0.0, high=0.04)
+    held_box_spheres: int = cfg_lib.field(3, doc="Spheres per axis covering an in-hand box.", low=1, high=10)
+    include_base: bool = cfg_lib.field(False, doc="Also check link0 (static base; its spheres reach 5 cm below z=0, so a table the robot stands on would always collide).")
+
+
+@dataclasses.dataclass(frozen=True)
+class Obstacles:
+    """Oriented boxes and spheres in the robot base frame (float32 numpy arrays, metres).
+
+    box_pos [B, 3], box_quat [B, 4] (w, x, y, z), box_half [B, 3] half extents;
+    sphere_pos [S, 3], sphere_radius [S]. B or S may be 0.
+    """
+
+    box_pos: np.ndarray
+    box_quat: np.ndarray
+    box_half: np.ndarray
+    sphere_pos: np.ndarray
+    sphere_radius: np.ndarray
+
+    @classmethod
+    def make(cls, boxes=(), spheres=()) -> Obstacles:
+        """From `boxes` [(pos[3], quat[4], half[3]), ...] and `spheres` [(pos[3], r), ...]."""
+        bp = np.array([b[0] for b in boxes], np.float32).reshape(-1, 3)
+        bq = np.array([b[1] for b in boxes], np.float32).reshape(-1, 4)
+        bh = np.array([b[2] for b in boxes], np.float32).reshape(-1, 3)
+        sp = np.array([s[0] for s in spheres], np.float32).reshape(-1, 3)
+        sr = np.array([s[1] for s in spheres], np.float32).reshape(-1)
+        return cls(bp, bq, bh, sp, sr)
+
+    def padded(self) -> Obstacles:
+        """At least one box and one sphere (dummies 1 km away) so reductions never see 0."""
+        far = np.float32(1e3)
+        bp, bq, bh, sp, sr = self.box_pos, self.box_quat, self.box_half, self.sphere_pos, self.sphere_radius
+        if len(bp) == 0:
+            bp, bq, bh = np.full((1, 3), far, np.float32), np.array([[1, 0, 0, 0]], np.float32), np.full((1, 3), 1e-3, np.float32)
+        if len(sp) == 0:
+            sp, sr = np.full((1, 3), far, np.float32), np.full((1,), 1e-3, np.float32)
+        return Obstacles(bp, bq, bh, sp, sr)
+
+
+def box_sdf(points: jax.Array, box_pos: jax.Array, box_rot: jax.Array, box_half: jax.Array) -> jax.Array:
+    """Signed distance (m) from `points` [..., 3] to a box (centre [3], rotation [3, 3] box to
+    world, half extents [3]); negative inside."""
+    local = (points - box_pos) @ box_rot  # row-vector form of R^T (p - c)
+    q = jnp.abs(local) - box_half
+    outside = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
+    inside = jnp.minimum(jnp.max(q, axis=-1), 0.0)
+    return outside + inside
+
+
+def sphere_box_distance(centres: jax.Array, radii: jax.Array, box_pos: jax.Array, box_quat: jax.Array,
+                        box_half: jax.Array) -> jax.Array:
+    """Signed distance (m) between spheres (centres [S, 3], radii [S]) and boxes (pos [B, 3],
+    quat [B, 4] wxyz, half extents [B, 3]): float [S, B], negative when they overlap."""
+    rot = quat_to_mat(box_quat)  # [B, 3, 3]
+    d = jax.vmap(lambda p, r, h: box_sdf(centres, p, r, h), out_axes=1)(box_pos, rot, box_half)
+    return d - radii[:, None]
+
+
+def sphere_sphere_distance(centres: jax.Array, radii: jax.Array, pos: jax.Array, radius: jax.Array) -> jax.Array:
+    """Signed distance (m) between spheres [S] and spheres [K]: float [S, K]."""
+    return jnp.linalg.norm(centres[:, None] - pos[None], axis=-1) - radii[:, None] - radius[None]
+
+
+def held_box_spheres(pos, quat, half, n: int) -> np.ndarray:
+    """Spheres (x, y, z, r) [n^3, 4] covering a box (hand-frame pos [3], quat [4], half [3]):
+    an n x n x n grid of cells, each covered by its circumscribed sphere."""
+    half = np.asarray(half, np.float64)
+    cell = half / n  # half size of one cell
+    ticks = [(-half[i] + cell[i] * (2 * np.arange(n) + 1)) for i in range(3)]
+    grid = np.stack(np.meshgrid(*ticks, indexing="ij"), -1).reshape(-1, 3)
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, np.asarray(quat, np.float64))
+    centres = grid @ rot.reshape(3, 3).T + np.asarray(pos, np.float64)
+    r = np.full((len(centres), 1), np.linalg.norm(cell))
+    return np.concatenate([centres, r], 1).astype(np.float32)
+
+
+@functools.cache
+def default_kinematics() -> PandaKinematics:
+    """Kinematics of the normalised menagerie-or-fallback Panda (built once per process)."""
+    from envs_mjx.robots.panda.model import panda_spec
+
+    spec, _ = panda_spec()
+    return PandaKinematics.from_model(spec.compile())
+
+
+def _robot_spheres(finger_opening: float, held: np.ndarray | None, include_base: bool
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(body index per sphere [S] into [link0, link1..hand], local (x,y,z,r) [S, 4])."""
+    idx, local = [], []
+    for b, name in enumerate(("link0",) + _CHAIN):
+        if name == "link0" and not include_base:
+            continue
+        for s in PANDA_SPHERES[name]:
+            idx.append(b)
+            local.append(s)
+    hand = len(_CHAIN)
+    for sign in (1.0, -1.0):  # left finger, right finger (turned 180 deg about z)
+        for x, y, z, r in PANDA_SPHERES["finger"]:
+            idx.append(hand)
+            local.append((sign * x, sign * (y + finger_opening), z + _FINGER_Z, r))
+    if held is not None:
+        for s in held:
+            idx.append(hand)
+            local.append(tuple(s))
+    return np.array(idx), np.array(local, np.float32)
+
+
+_COMPILED: dict = {}
+
+
+class CollisionChecker:
+    """Batched validity of Panda joint configurations in a static obstacle scene.
+
+    `check(qs)` answers thousands of configurations per call (one jitted JAX computation;
+    batch sizes are padded to powers of two so few shapes compile). `n_checks` counts the
+    configurations checked, for the expert's statistics.
+    """
+
+    def __init__(self, obstacles: Obstacles, cfg: CheckerConfig | None = None,
+                 kinematics: PandaKinematics | None = None, held_box=None):
+        """`held_box`: optional (pos [3], quat [4], half [3]) of an object in the hand frame."""
+        self.cfg = cfg_lib.validate(cfg or CheckerConfig())
+        self.kin = kinematics or default_kinematics()
+        self.obstacles = obstacles
+        held = None
+        if held_box is not None:
+            held = held_box_spheres(*held_box, n=self.cfg.held_box_spheres)
+        self.sphere_body, self.sphere_local = _robot_spheres(self.cfg.finger_opening, held, self.cfg.include_base)
+        self.lower = np.asarray(self.kin.lower, np.float32)
+        self.upper = np.asarray(self.kin.upper, np.float32)
+        obs = obstacles.padded()
+        self._obs = tuple(jnp.asarray(a) for a in (obs.box_pos, obs.box_quat, obs.box_half,
+                                                   obs.sphere_pos, obs.sphere_radius))
+        # One compiled function per (kinematics, robot spheres), shared by all checkers: new
+        # scenes with the same obstacle counts and batch bucket reuse it without recompiling.
+        key = (id(self.kin), self.sphere_body.tobytes(), self.sphere_local.tobytes())
+        if key not in _COMPILED:
+            _COMPILED[key] = (self.kin, jax.jit(jax.vmap(self._distance_one, in_axes=(0, None))))
+        self._distance = _COMPILED[key][1]
+        self.n_checks = 0
+
+    @property
+    def n_spheres(self) -> int:
+        return len(self.sphere_local)
+
+    def sphere_centres(self, q: jax.Array) -> jax.Array:
+        """World centres [S, 3] (m) of the robot spheres at arm joints `q` [7] (rad)."""
+        ps, rs, _, _ = self.kin.frames(q)
+        base_p = jnp.asarray(self.kin.base_pos, jnp.float32)[None]
+        base_r = quat_to_mat(jnp.asarray(self.kin.base_quat, jnp.float32))[None]
+        ps = jnp.concatenate([base_p, ps])[self.sphere_body]
+        rs = jnp.concatenate([base_r, rs])[self.sphere_body]
+        return ps + jnp.einsum("sij,sj->si", rs, jnp.asarray(self.sphere_local[:, :3]))
+
+    def _distance_one(self, q: jax.Array, obs) -> jax.Array:
+        bp, bq, bh, sp, sr = obs
+        c = self.sphere_centres(q)
+        r = jnp.asarray(self.sphere_local[:, 3])
+        d_box = sphere_box_distance(c, r, bp, bq, bh)
+        d_sph = sphere_sphere_distance(c, r, sp, sr)
+        return jnp.minimum(d_box.min(), d_sph.min())
+
+    def distance(self, qs) -> np.ndarray:
+        """Smallest robot-obstacle signed distance (m) for configurations `qs` [N, 7]: [N]."""
+        qs = np.asarray(qs, np.float32).reshape(-1, 7)
+        n = len(qs)
+        size = max(64, 1 << int(np.ceil(np.log2(max(n, 1)))))
+        pad = np.concatenate([qs, np.repeat(qs[-1:] if n else np.zeros((1, 7), np.float32), size - n, 0)])
+        return np.asarray(self._distance(jnp.asarray(pad), self._obs))[:n]
+
+    def in_limits(self, qs) -> np.ndarray:
+        """Joint-limit test for `qs` [N, 7] (rad): bool [N]."""
+        qs = np.asarray(qs).reshape(-1, 7)
+        return np.all((qs >= self.lower) & (qs <= self.upper), axis=1)
+
+    def check(self, qs) -> np.ndarray:
+        """True where configuration `qs[i]` ([N, 7], rad) is inside the joint limits and
+        keeps `margin` from every obstacle: bool [N]."""
+        qs = np.asarray(qs, np.float32).reshape(-1, 7)
+        self.n_checks += len(qs)
+        return self.in_limits(qs) & (self.distance(qs) > self.cfg.margin)
+
+    def interpolate(self, path, resolution: float | None = None) -> np.ndarray:
+        """Densifies a joint path [T, 7] so no joint moves more than `resolution` (rad) per
+        step; keeps every input waypoint. Returns [M, 7]."""
+        res = self.cfg.resolution if resolution is None else resolution
+        path = np.asarray(path, np.float64).reshape(-1, 7)
+        out = [path[:1]]
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            k = max(1, int(np.ceil(np.max(np.abs(b - a)) / res)))
+            t = np.arange(1, k + 1)[:, None] / k
+            out.append(a + t * (b - a))
+        return np.concatenate(out)
+
+    def check_path(self, path, resolution: float | None = None) -> bool:
+        """True when the piecewise-linear joint path [T, 7] is free at `resolution` (rad)."""
+        return bool(np.all(self.check(self.interpolate(path, resolution))))
+
+    def check_motion(self, q0, q1, resolution: float | None = None) -> bool:
+        """True when the straight joint-space segment q0 -> q1 is free (endpoints included)."""
+        return self.check_path(np.stack([np.asarray(q0), np.asarray(q1)]), resolution)

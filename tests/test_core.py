@@ -156,3 +156,19 @@ def test_registry_and_make_errors():
         envs_mjx.make("pick", object_x=(0.7, 0.3))
     with pytest.raises(ConfigError, match=r"^impl: must be one of"):
         envs_mjx.make("pick", impl="cuda")
+
+
+def test_bench_env_reports_throughput_and_writes_json(tmp_path):
+    from genjax.bench import bench_env, write_json
+
+    class Timed(Counter):
+        episode_length = 3  # the task's own horizon, as ManipGen skills have
+
+    res = bench_env("counter", num_envs=8, steps=5, repeats=2, env=Timed(horizon=3))
+    assert res["num_envs"] == 8 and res["steps_per_call"] == 5 and len(res["rollout_s"]) == 2
+    assert res["env_steps_per_s"] > 0 and res["finite_reward"]
+    path = tmp_path / "b.json"
+    write_json(res, str(path))
+    import json
+
+    assert json.loads(path.read_text())["env"] == "counter"

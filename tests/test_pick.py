@@ -19,12 +19,13 @@ def rollout(pick_env):
     benv = envs_mjx.wrap_for_training(pick_env)
     s0 = jax.jit(benv.reset)(jax.random.split(jax.random.PRNGKey(0), B))
     a = jax.random.uniform(jax.random.PRNGKey(1), (B, 6), minval=-1, maxval=1)
-    s1 = jax.jit(benv.step)(s0, a)
-    return s0, s1
+    step = jax.jit(benv.step)
+    s1 = step(s0, a)
+    return s0, s1, step, a
 
 
 def test_shapes_match_observation_size(pick_env, rollout):
-    s0, s1 = rollout
+    s0, s1, _, _ = rollout
     n = pick_env.observation_size
     # 3+4+6+3+4+48+2+2 + 2 clutter*2 + 1 obstacle*5 + 5 reward terms + 1 last-step flag
     assert n == 3 + 4 + 6 + 3 + 4 + 48 + 2 + 2 + 4 + 5 + 5 + 1
@@ -39,7 +40,7 @@ def test_shapes_match_observation_size(pick_env, rollout):
 
 
 def test_initial_state_distribution(pick_env, rollout):
-    s0, _ = rollout
+    s0, _, _, _ = rollout
     cfg = pick_env.config
     obj = np.asarray(s0.obs[:, 13:16])
     tcp = np.asarray(s0.obs[:, 0:3])
@@ -134,3 +135,32 @@ def test_domain_randomization_fields_per_world():
     out = jax.vmap(lambda mm: mjx.forward(mm, d), in_axes=(axes,))(model)
     assert out.qpos.shape == (5, m.nq)
     assert not dataclasses.is_dataclass(fn)
+
+
+def test_diverged_world_ends_and_is_reset(rollout):
+    """A world whose state went non-finite terminates with zero reward, is flagged in
+    `metrics['diverged']`, and comes back from the auto-reset finite; the others go on."""
+    s0, _, step, a = rollout
+    bad = s0.replace(data=s0.data.replace(qvel=s0.data.qvel.at[0, 0].set(jnp.nan)))
+    s = step(bad, a)
+    assert float(s.done[0]) == 1.0 and float(s.metrics["diverged"][0]) == 1.0
+    assert float(s.reward[0]) == 0.0
+    np.testing.assert_array_equal(s.done[1:], 0.0)
+    np.testing.assert_array_equal(s.metrics["diverged"][1:], 0.0)
+    assert np.all(np.isfinite(s.data.qpos)) and np.all(np.isfinite(s.data.qvel))
+    assert np.all(np.isfinite(s.obs))
+
+
+def test_grasp_check_results_are_cached_on_disk(pick_env, tmp_path, monkeypatch):
+    monkeypatch.setenv("GENJAX_CACHE", str(tmp_path))
+    pos = np.asarray(pick_env.grasps.pos[:2], np.float32)
+    rot = np.asarray(pick_env.grasps.rot[:2], np.float32)
+    first = pick_env._cached_grasp_check(pos, rot)
+    assert first.shape == (2,) and first.dtype == bool
+    assert len(list((tmp_path / "grasp_checks").glob("*.npy"))) == 1
+
+    def no_compile(*_a, **_k):
+        raise AssertionError("cache miss: the grasp check was recompiled")
+
+    monkeypatch.setattr(jax, "jit", no_compile)
+    np.testing.assert_array_equal(pick_env._cached_grasp_check(pos, rot), first)

@@ -346,7 +346,8 @@ class PickEnv(Env):
             obstacle = jnp.where(obstacle_present[:, None], rel, 0.0)
         data = mjx.forward(self.mjx_model, data)
 
-        _, r, _, _ = self._tcp(data)
+        tcp = self._tcp(data)
+        r = tcp[1]
         info = {
             "rng": rng,
             "t": jnp.zeros((), jnp.int32),
@@ -360,7 +361,7 @@ class PickEnv(Env):
         terms = {k: jnp.zeros(()) for k in REWARD_TERMS}
         metrics = {**{f"reward/{k}": v for k, v in terms.items()}, "success": jnp.zeros(()),
                    "lift": jnp.zeros(()), "diverged": jnp.zeros(())}
-        obs = self._obs(data, info, terms, jnp.zeros(()))
+        obs = self._obs(data, info, terms, jnp.zeros(()), tcp)
         return State(data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                      metrics=metrics, info=info)
 
@@ -439,8 +440,9 @@ class PickEnv(Env):
         return (dense - s[3] * terms["dir_change"]
                 - s[4] * (jnp.maximum(terms["contact_force"], 1.0) - 1.0))
 
-    def _obs(self, data, info, terms, last):
-        p, r, _, vel = self._tcp(data)
+    def _obs(self, data, info, terms, last, tcp=None):
+        """`tcp`: this data's `_tcp` result when the caller already has it (saves an FK)."""
+        p, r, _, vel = self._tcp(data) if tcp is None else tcp
         obj_pos, obj_quat = self._object_pose(data.qpos)
         kp_w = obj_pos + self._keypoints @ quat_to_mat(obj_quat).T
         parts = [p, mat_to_quat(r), vel, obj_pos, obj_quat, kp_w.reshape(-1),
@@ -459,7 +461,8 @@ class PickEnv(Env):
         p, r, _, _ = self._tcp(data)
         tp, tr = delta_pose_target(p, r, action, cfg.pos_action_scale, cfg.rot_action_scale)
         data = self._physics(data, tp, tr, self._finger_open)
-        p, r, jac, _ = self._tcp(data)
+        tcp = self._tcp(data)
+        p, r, jac, _ = tcp
         terms = self._reward_terms(data, state.info, jac, p, r)
         reward = self._reward(terms)
         t = state.info["t"] + 1
@@ -467,7 +470,7 @@ class PickEnv(Env):
         info = {**state.info, "t": t, "prev_tcp_z": r[:, 2], "terminal_pending": last}
         metrics = {**{f"reward/{k}": v for k, v in terms.items()},
                    "success": jnp.zeros(()), "lift": jnp.zeros(())}
-        obs = self._obs(data, info, terms, last.astype(jnp.float32))
+        obs = self._obs(data, info, terms, last.astype(jnp.float32), tcp)
         # A diverged world (rare deep-penetration blow-ups) ends now and is reset; its numbers
         # are zeroed so they cannot poison batch statistics.
         diverged = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))

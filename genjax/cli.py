@@ -4,6 +4,8 @@
                       [--env.FIELD VALUE ...] [--ppo.FIELD VALUE ...]
     genjax export RUN_DIR --out DIR
     genjax bench env pick --num-envs N --steps K [--json OUT] [--env.FIELD VALUE ...]
+    genjax datagen neural-mp ...   genjax train-mp ...   genjax mp-eval ...
+    genjax distill SKILL ...       genjax replay ...     genjax peers ...   genjax psl ...
 
 Every `--env.*` / `--ppo.*` flag is a field of the env config or of `PPOConfig`; `genjax
 train pick --help` lists them with their docs. A bad value fails with one line naming the
@@ -395,9 +397,32 @@ def cmd_bench(argv: list[str]) -> int:
     return 0
 
 
+# Sub-commands that live with their subsystem: "module:function", imported only when used.
+# Each function takes `argv: list[str]` (the words after the sub-command) and returns an exit
+# code. A module listed here but not importable is reported, not hidden.
+PLUGINS: dict[str, str] = {
+    "datagen": "genjax.datagen.cli:main",
+    "train-mp": "genjax.neural_mp.cli:train_main",
+    "mp-eval": "genjax.neural_mp.cli:eval_main",
+    "distill": "genjax.imitation.cli:main",
+    "replay": "genjax.deploy.cli:replay_main",
+    "peers": "genjax.deploy.cli:peers_main",
+    "psl": "genjax.deploy.cli:psl_main",
+}
+
+
+def _plugin(name: str):
+    import importlib
+
+    mod, fn = PLUGINS[name].split(":")
+    return getattr(importlib.import_module(mod), fn)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     cmds = {"train": cmd_train, "export": cmd_export, "bench": cmd_bench}
+    if argv and argv[0] in PLUGINS:
+        return _plugin(argv[0])(argv[1:])
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:
         print(__doc__.strip())
         return 0 if (not argv or argv[0] in ("-h", "--help")) else 2

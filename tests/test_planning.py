@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -25,35 +26,55 @@ from genjax.planning import (
 )
 from tests.conftest import HAVE_MENAGERIE
 
-needs_menagerie = pytest.mark.skipif(not HAVE_MENAGERIE, reason="sphere model is fitted to the menagerie Panda")
+needs_menagerie = pytest.mark.skipif(
+    not HAVE_MENAGERIE, reason="sphere model is fitted to the menagerie Panda"
+)
 
 QA = np.array([-0.8, 0.5, 0.0, -1.8, 0.0, 2.3, 0.785])
 QB = np.array([0.8, 0.5, 0.0, -1.8, 0.0, 2.3, 0.785])
 #: A wall between QA and QB, plus a ceiling so the arm cannot simply pass over it.
-WALL = Obstacles.make(boxes=[((0.55, 0.0, 0.35), (1, 0, 0, 0), (0.02, 0.12, 0.35)),
-                             ((0.5, 0.0, 0.9), (1, 0, 0, 0), (0.5, 0.8, 0.02))])
+WALL = Obstacles.make(
+    boxes=[
+        ((0.55, 0.0, 0.35), (1, 0, 0, 0), (0.02, 0.12, 0.35)),
+        ((0.5, 0.0, 0.9), (1, 0, 0, 0), (0.5, 0.8, 0.02)),
+    ]
+)
 
 
 def test_sphere_box_distance_golden():
     c = jnp.array([[0.0, 0.0, 2.0], [3.0, 2.0, 0.0], [0.0, 0.0, 0.0], [1.5, 0.0, 0.0]])
     r = jnp.array([0.5, 1.0, 0.25, 0.1])
     half = jnp.array([[1.0, 1.0, 1.0]])
-    d = np.asarray(sphere_box_distance(c, r, jnp.zeros((1, 3)), jnp.array([[1.0, 0, 0, 0]]), half))[:, 0]
+    d = np.asarray(sphere_box_distance(c, r, jnp.zeros((1, 3)), jnp.array([[1.0, 0, 0, 0]]), half))[
+        :, 0
+    ]
     # face: 2 - 1 - 0.5 = 0.5; edge: |(3,2)-(1,1)| - 1 = sqrt(5) - 1; centre inside: -1 - 0.25;
     # 0.5 outside the x face: 0.5 - 0.1 = 0.4.
     np.testing.assert_allclose(d, [0.5, np.sqrt(5) - 1, -1.25, 0.4], atol=1e-6)
     # Box turned 45 deg about z: its corner is at x = sqrt(2); sphere at x=2, r=0.1:
     # 2 - sqrt(2) - 0.1.
     q45 = jnp.array([[np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)]])
-    d = sphere_box_distance(jnp.array([[2.0, 0, 0]]), jnp.array([0.1]), jnp.zeros((1, 3)), q45, half)
+    d = sphere_box_distance(
+        jnp.array([[2.0, 0, 0]]), jnp.array([0.1]), jnp.zeros((1, 3)), q45, half
+    )
     np.testing.assert_allclose(np.asarray(d)[0, 0], 2 - np.sqrt(2) - 0.1, atol=1e-6)
 
 
 def _mujoco_scene(boxes):
-    spec = mujoco.MjSpec.from_file(os.path.join(os.environ["MENAGERIE_ROOT"], "franka_emika_panda", "panda.xml"))
+    spec = mujoco.MjSpec.from_file(
+        os.path.join(os.environ["MENAGERIE_ROOT"], "franka_emika_panda", "panda.xml")
+    )
     for i, (p, q, h) in enumerate(boxes):
-        spec.worldbody.add_geom(name=f"obs{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=p, quat=q, size=h,
-                                contype=1, conaffinity=1, margin=0.0)
+        spec.worldbody.add_geom(
+            name=f"obs{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=p,
+            quat=q,
+            size=h,
+            contype=1,
+            conaffinity=1,
+            margin=0.0,
+        )
     m = spec.compile()
     return m, mujoco.MjData(m), {m.geom(f"obs{i}").id for i in range(len(boxes))}
 
@@ -75,9 +96,11 @@ def _mujoco_penetrates(m, d, obs_ids, q, link0_body) -> bool:
 
 @needs_menagerie
 def test_checker_conservative_vs_mujoco_mesh_panda():
-    boxes = [((0.45, 0.0, 0.4), (1, 0, 0, 0), (0.05, 0.3, 0.3)),
-             ((0.3, 0.35, 0.55), (0.9238795, 0.3826834, 0, 0), (0.12, 0.02, 0.2)),
-             ((0.0, -0.45, 0.3), (0.9659258, 0, 0, 0.258819), (0.2, 0.05, 0.3))]
+    boxes = [
+        ((0.45, 0.0, 0.4), (1, 0, 0, 0), (0.05, 0.3, 0.3)),
+        ((0.3, 0.35, 0.55), (0.9238795, 0.3826834, 0, 0), (0.12, 0.02, 0.2)),
+        ((0.0, -0.45, 0.3), (0.9659258, 0, 0, 0.258819), (0.2, 0.05, 0.3)),
+    ]
     checker = CollisionChecker(Obstacles.make(boxes=boxes))
     m, d, obs_ids = _mujoco_scene(boxes)
     rng = np.random.default_rng(0)
@@ -93,7 +116,9 @@ def test_checker_conservative_vs_mujoco_mesh_panda():
 def test_motion_validator_catches_thin_obstacle():
     # Two free configurations whose straight joint-space segment sweeps the hand through
     # a 4 mm plate between them.
-    checker = CollisionChecker(Obstacles.make(boxes=[((0.55, 0.0, 0.35), (1, 0, 0, 0), (0.002, 0.12, 0.35))]))
+    checker = CollisionChecker(
+        Obstacles.make(boxes=[((0.55, 0.0, 0.35), (1, 0, 0, 0), (0.002, 0.12, 0.35))])
+    )
     assert checker.check(np.stack([QA, QB])).all()
     assert not checker.check_motion(QA, QB)
     mid = 0.5 * (QA + QB)
@@ -103,7 +128,12 @@ def test_motion_validator_catches_thin_obstacle():
 def test_ompl_plans_around_wall():
     checker = CollisionChecker(WALL)
     assert checker.check(np.stack([QA, QB])).all() and not checker.check_motion(QA, QB)
-    res = plan(checker, QA, QB, ExpertConfig(planner="RRTConnect", time_limit=5.0, stop_at_first_solution=True))
+    res = plan(
+        checker,
+        QA,
+        QB,
+        ExpertConfig(planner="RRTConnect", time_limit=5.0, stop_at_first_solution=True),
+    )
     assert res.exact and not res.relabelled, res.status
     assert res.planning_time < 5.0
     np.testing.assert_array_equal(res.path[0], QA)
@@ -115,15 +145,16 @@ def test_ompl_plans_around_wall():
 
 
 def test_approximate_plan_is_relabelled():
-    # RRT with a 50 ms budget rarely reaches QB: the closest reached state becomes the goal.
+    # RRT with a 1000-check budget (deterministic, unlike a wall-clock one) does not reach QB
+    # around the wall: the closest reached state becomes the goal.
     checker = CollisionChecker(WALL)
-    res = plan(checker, QA, QB, ExpertConfig(planner="RRT", time_limit=0.05, simplify=False))
-    if res.exact:  # solved within 50 ms: nothing to relabel
-        assert not res.relabelled
-    else:
-        assert res.relabelled and res.path is not None
-        np.testing.assert_array_equal(res.goal, res.path[-1])
-        assert checker.check_path(res.path)
+    cfg = ExpertConfig(planner="RRT", time_limit=60.0, max_checks=1000, simplify=False, seed=1)
+    res = plan(checker, QA, QB, cfg)
+    assert not res.exact and res.relabelled and res.path is not None, res.status
+    np.testing.assert_array_equal(res.goal, res.path[-1])
+    np.testing.assert_array_equal(res.path[0], QA)
+    assert np.abs(res.goal - QB).max() > 1e-3
+    assert checker.check_path(res.path)
 
 
 def _check_smooth(sm, path):
@@ -158,8 +189,13 @@ def test_smoothing_golden():
     _check_smooth(sm, path)
     np.testing.assert_allclose(sm.duration, 1.01 * max(1.5 / 2.175, np.sqrt(6 / 15)), rtol=1e-3)
     # A bent multi-joint path.
-    path = np.array([[0, 0, 0, -1.5, 0, 1.5, 0.7], [0.6, 0.3, -0.2, -1.8, 0.3, 1.9, 0.2],
-                     [1.2, -0.1, 0.3, -2.2, -0.2, 2.4, -0.5]])
+    path = np.array(
+        [
+            [0, 0, 0, -1.5, 0, 1.5, 0.7],
+            [0.6, 0.3, -0.2, -1.8, 0.3, 1.9, 0.2],
+            [1.2, -0.1, 0.3, -2.2, -0.2, 2.4, -0.5],
+        ]
+    )
     _check_smooth(smooth_path(path), path)
 
 
@@ -167,7 +203,9 @@ def test_smoothing_rejects_long_and_colliding_paths():
     path = np.zeros((2, 7))
     path[1, 0] = 5.5  # 50 waypoints cannot cover 5.5 rad in 0.1 rad steps
     assert not smooth_path(path).ok
-    checker = CollisionChecker(Obstacles.make(boxes=[((0.55, 0.0, 0.35), (1, 0, 0, 0), (0.002, 0.12, 0.35))]))
+    checker = CollisionChecker(
+        Obstacles.make(boxes=[((0.55, 0.0, 0.35), (1, 0, 0, 0), (0.002, 0.12, 0.35))])
+    )
     sm = smooth_path(np.stack([QA, QB]), checker)
     assert not sm.ok and "collides" in sm.reason
 
@@ -189,3 +227,48 @@ def test_reverse_and_relabel():
     both = with_reversed([t])
     assert len(both) == 2 and not both[0].reversed and both[1].reversed
     np.testing.assert_array_equal(both[1].start, both[0].goal)
+
+
+def test_culled_checker_equals_all_pairs_and_reach_balls_hold():
+    from genjax.planning.collision import _rounded_box_params, _rounded_box_sdf_np, reach_balls
+
+    rng = np.random.default_rng(1)
+    boxes = [
+        (rng.uniform([-0.9, -0.9, 0.0], [0.9, 0.9, 1.0]), (1, 0, 0, 0), rng.uniform(0.02, 0.2, 3))
+        for _ in range(40)
+    ]
+    spheres = [(rng.uniform([-0.9, -0.9, 0.0], [0.9, 0.9, 1.0]), 0.05) for _ in range(10)]
+    obs = Obstacles.make(boxes=boxes, spheres=spheres)
+    checker = CollisionChecker(obs)
+    assert checker.n_pairs < checker.n_pairs_all  # something was culled
+    qs = rng.uniform(checker.lower, checker.upper, (400, 7)).astype(np.float32)
+    centres = np.asarray(jax.jit(jax.vmap(checker.sphere_centres))(jnp.asarray(qs)))
+    ball_c, ball_r = reach_balls(checker.kin, checker.sphere_body, checker.sphere_local)
+    assert np.all(np.linalg.norm(centres - ball_c, axis=-1) <= ball_r)
+    # Brute force over all sphere-obstacle pairs (host numpy): same verdict everywhere, same
+    # distance wherever it is within the margin.
+    c, r, h, rn = _rounded_box_params(obs)
+    ref = np.array(
+        [
+            (_rounded_box_sdf_np(cs, c, r, h, rn) - checker.sphere_local[:, 3:4]).min()
+            for cs in centres
+        ]
+    )
+    d = checker.distance(qs)
+    assert 50 < (ref <= checker.cfg.margin).sum() < 350
+    np.testing.assert_array_equal(d > checker.cfg.margin, ref > checker.cfg.margin)
+    close = ref <= checker.cfg.margin
+    np.testing.assert_allclose(d[close], ref[close], atol=1e-5)
+
+
+def test_check_budget_makes_plans_reproducible():
+    checker = CollisionChecker(WALL)
+    cfg = ExpertConfig(
+        planner="BITstar", time_limit=120.0, max_checks=3000, simplify_checks=500, seed=1
+    )
+    a = plan(checker, QA, QB, cfg)
+    b = plan(CollisionChecker(WALL), QA, QB, cfg)
+    assert a.path is not None and "time cap" not in a.status
+    np.testing.assert_array_equal(a.path, b.path)
+    assert a.collision_checks == b.collision_checks
+    assert a.collision_checks >= 3000  # the budget was used (plus simplification and execution)

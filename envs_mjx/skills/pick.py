@@ -37,8 +37,14 @@ from envs_mjx.robots.panda.controller import (
     impedance_torque,
     tcp_wrench_from_joint_torque,
 )
-from envs_mjx.robots.panda.kinematics import PandaKinematics, mat_to_quat, quat_to_mat
-from envs_mjx.robots.panda.model import FINGER_MAX, MENAGERIE_HOME
+from envs_mjx.robots.panda.kinematics import (
+    PandaKinematics,
+    axis_angle_to_mat,
+    mat_to_quat,
+    orientation_error,
+    quat_to_mat,
+)
+from envs_mjx.robots.panda.model import FINGER_MAX, MENAGERIE_HOME, PAD_FRICTION
 from envs_mjx.skills import _tabletop as tt
 
 REWARD_TERMS = ("grasp_keypoint", "object_moved", "finger_offset", "dir_change", "contact_force")
@@ -61,9 +67,19 @@ class PickConfig:
     object_seed: int = field(6, doc="seed of the procedural target object (6: a 3.7 x 7 x 3.6 cm block)", low=0)
     object_size: float = field(0.07, doc="longest side of the target object (m)", low=0.06, high=0.30)
     object_mesh: str = field("", doc="optional folder of user .obj/.stl meshes; its first mesh becomes the target")
+    num_objects: int = field(0, doc="multi-object batch: >0 gives every world its own object of this many "
+                             "procedural ones (per-world geometry slots, envs_mjx.assets.multi); 0 = one object", low=0)
+    object_set_seed: int = field(0, doc="seed of the procedural object set (num_objects > 0)", low=0)
+    object_size_range: tuple[float, ...] = field((0.06, 0.12), doc="longest-side range of the object set (m)",
+                                                 low=0.02, high=0.30)
+    object_slots: int = field(1, doc="convex collision hulls per object in the multi-object batch", low=1, high=8)
+    object_hull_vertices: int = field(32, doc="vertex cap of each multi-object collision hull", low=8, high=128)
     num_grasps: int = field(64, doc="pre-grasp poses kept for the grasp-keypoint reward", low=1)
     grasp_candidates: int = field(256, doc="antipodal grasp candidates sampled on the host", low=1)
     grasp_check: bool = field(True, doc="keep only candidates whose scripted close+lift succeeds in simulation")
+    grasp_check_trials: int = field(2, doc="perturbed close+lift trials per candidate (random object pose in the workspace, noisy hand pose); a candidate must pass all", low=1)
+    grasp_check_pos_noise: float = field(0.003, doc="std of the hand-position perturbation of the grasp check (m)", low=0.0)
+    grasp_check_rot_noise: float = field(0.05, doc="std of the hand-rotation perturbation of the grasp check (rad)", low=0.0)
     episode_length: int = field(120, doc="policy steps per episode before the scripted close+lift", low=1)
     ctrl_dt: float = field(1.0 / 60.0, doc="control period (s)", low=1e-4)
     n_substeps: int = field(2, doc="physics substeps per control step", low=1)
@@ -94,12 +110,12 @@ class PickConfig:
     reward_scales: tuple[float, ...] = field((1.0, 1.0, 1.0, 5.0, 0.01),
                                              doc="scales of (grasp*object*finger product, -, -, dir_change, contact_force)")
     success_bonus: float = field(20.0, doc="reward added on success", low=0.0)
-    domain_randomization: bool = field(False, doc="per-world object friction U(0.6,1.2), object mass x U(0.8,1.2), finger-pad friction U(0.8,1.2)")
+    domain_randomization: bool = field(False, doc="per-world object friction U(0.6,1.2), object mass x U(0.8,1.2), finger-pad friction PAD_FRICTION x U(0.8,1.2)")
     naconmax: int = field(0, doc="warp only: contact buffer over all worlds (0 = 48 per world x 8192)", low=0)
     njmax: int = field(0, doc="warp only: constraint rows per world (0 = auto)", low=0)
 
     def __post_init__(self):
-        for name in ("object_x", "object_y", "obstacle_dist"):
+        for name in ("object_x", "object_y", "obstacle_dist", "object_size_range"):
             v = getattr(self, name)
             if len(v) != 2 or v[0] > v[1]:
                 raise ConfigError(f"{name}: expected (low, high) with low <= high, got {v!r}")
@@ -149,9 +165,18 @@ class PickEnv(Env):
         self.config = cfg = validate(config)
         from envs_mjx.assets import objects
 
+        self.objects = None  # multi-object batch: an envs_mjx.assets.multi.ObjectSet
+        if cfg.num_objects:
+            from envs_mjx.assets import multi
+
+            self.objects = multi.make_object_set(cfg.num_objects, cfg.object_set_seed, cfg.object_size_range,
+                                                 cfg.object_slots, cfg.object_hull_vertices)
+            asset = self.objects.assets[0]
         if asset is None:
             asset = _default_asset(cfg)
         self.asset = asset
+        if grasps is None and self.objects is not None:
+            grasps = multi.sample_set_grasps(self.objects, cfg.grasp_candidates, cfg.object_set_seed)
         if grasps is None:
             grasps = objects.sample_antipodal_grasps(asset, cfg.grasp_candidates,
                                                      np.random.default_rng(cfg.object_seed))
@@ -159,6 +184,10 @@ class PickEnv(Env):
             raise ValueError(f"object_family: no antipodal grasp found on {getattr(asset, 'name', asset)!r}")
 
         def add_target(spec):
+            if self.objects is not None:
+                multi.add_object_slots(spec, self.objects, "object", pos=(0.5, 0.0, asset.rest_height + 0.002),
+                                       contype=tt.OBJECT, conaffinity=tt.CONAFFINITY[tt.OBJECT])
+                return
             objects.add_object(spec, asset, "object", pos=(0.5, 0.0, asset.rest_height + 0.002),
                                quat=(1.0, 0.0, 0.0, 0.0), contype=tt.OBJECT,
                                conaffinity=tt.CONAFFINITY[tt.OBJECT])
@@ -193,6 +222,9 @@ class PickEnv(Env):
         if cfg.impl == "warp":
             self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)
         self._data0 = None if cfg.impl == "warp" else mjx.make_data(m, impl=cfg.impl)
+        if self.objects is not None:
+            self._init_multi(multi, grasps)
+            return
         if cfg.grasp_check:
             grasps = objects.filter_grasps(grasps, self._cached_grasp_check)
             if len(grasps) == 0:
@@ -202,6 +234,46 @@ class PickEnv(Env):
         g_pos, g_rot = _pad_grasps(np.asarray(grasps.pos), np.asarray(grasps.rot), cfg.num_grasps)
         self._grasp_pos = jnp.asarray(g_pos, jnp.float32)
         self._grasp_rot = jnp.asarray(g_rot, jnp.float32)
+
+    def _init_multi(self, multi, grasps):
+        """Per-object tables (leading dim num_objects) replacing the single-object constants;
+        the world's object id lives in `data.userdata[0]` (see envs_mjx.assets.multi)."""
+        cfg, objs = self.config, self.objects
+        if cfg.impl != "jax":
+            raise ConfigError("num_objects: the multi-object batch needs impl='jax'")
+        self._layout = multi.SlotLayout.from_model(self.mj_model, "object", objs.slots)
+        self._table = objs.table()
+        self._keypoints = self._table.keypoints
+        self._rest_height = self._table.rest_height
+        self._top_height = self._table.top_height
+        self._obj_radius = self._table.radius
+        if cfg.grasp_check:
+            oid = np.concatenate([np.full(len(g), i) for i, g in enumerate(grasps)]).astype(np.int32)
+            pos = np.concatenate([g.pos for g in grasps])
+            rot = np.concatenate([g.rot for g in grasps])
+            ok = self._cached_grasp_check(pos, rot, oid)
+            grasps = [g.take(ok[oid == i]) for i, g in enumerate(grasps)]
+        self.grasps = grasps
+        padded = [_pad_grasps(np.asarray(g.pos), np.asarray(g.rot), cfg.num_grasps) if len(g) else
+                  (np.zeros((cfg.num_grasps, 3)), np.tile(np.eye(3), (cfg.num_grasps, 1, 1))) for g in grasps]
+        # Objects left without a pre-grasp keep a far-away dummy (reward term ~0, never chosen).
+        self._grasp_pos = jnp.asarray(np.stack([p if len(g) else p + 10.0 for (p, _), g in zip(padded, grasps, strict=True)]),
+                                      jnp.float32)
+        self._grasp_rot = jnp.asarray(np.stack([r for _, r in padded]), jnp.float32)
+        self.has_grasps = np.array([len(g) > 0 for g in grasps])
+
+    def _object_id(self, data):
+        """int32 [] object id of this world (multi-object batch) or None."""
+        return None if self.objects is None else data.userdata[0].astype(jnp.int32)
+
+    def _world_model(self, data):
+        """The mjx.Model of this world: the object's geometry swapped in (multi-object)."""
+        oid = self._object_id(data)
+        return self.mjx_model if oid is None else self._table.apply(self.mjx_model, oid, self._layout)
+
+    @staticmethod
+    def _row(x, oid):
+        return x if oid is None else x[oid]
 
     def randomization_fn(self):
         """Per-world `(mjx_model, keys) -> (batched model, in_axes)` for `VmapWrapper` /
@@ -216,7 +288,8 @@ class PickEnv(Env):
         pads = [n for n in (m.geom(i).name for i in range(m.ngeom)) if "_pad" in n]
         obj_fn = make_randomization_fn(m, friction_geoms=obj_geoms, friction_range=(0.6, 1.2),
                                        mass_bodies=["object"], mass_scale_range=(0.8, 1.2))
-        pad_fn = make_randomization_fn(m, friction_geoms=pads, friction_range=(0.8, 1.2))
+        pad_fn = make_randomization_fn(m, friction_geoms=pads,
+                                       friction_range=(0.8 * PAD_FRICTION, 1.2 * PAD_FRICTION))
 
         def fn(model, keys):
             k1, k2 = jax.vmap(lambda k: jax.random.split(k))(keys).transpose(1, 0, 2)
@@ -263,7 +336,7 @@ class PickEnv(Env):
             tau = impedance_torque(kin, q, qd, d.qfrc_bias[kin.dof_adr], target_pos, target_rot,
                                    self.q_home, self.gains)
             ctrl = jnp.concatenate([tau, jnp.array([finger_target])])
-            d = mjx.step(self.mjx_model, d.replace(ctrl=ctrl))
+            d = mjx.step(self._world_model(d), d.replace(ctrl=ctrl))
             return d, None
 
         data, _ = jax.lax.scan(sub, data, (), cfg.n_substeps)
@@ -276,11 +349,14 @@ class PickEnv(Env):
         ox = jax.random.uniform(keys[1], (), minval=cfg.object_x[0], maxval=cfg.object_x[1])
         oy = jax.random.uniform(keys[2], (), minval=cfg.object_y[0], maxval=cfg.object_y[1])
         yaw = jax.random.uniform(keys[3], (), minval=-jnp.pi, maxval=jnp.pi)
-        obj_pos = jnp.array([ox, oy, self._rest_height + 0.001])
+        oid = None
+        if self.objects is not None:
+            oid = jax.random.choice(keys[10], len(self.objects), p=jnp.asarray(self.has_grasps / self.has_grasps.sum()))
+        obj_pos = jnp.array([ox, oy, self._row(self._rest_height, oid) + 0.001])
         obj_quat = _yaw_quat(yaw)
 
         # Start TCP pose: half-sphere above the object's top, pointing at its centre.
-        top = obj_pos + jnp.array([0.0, 0.0, self._top_height])
+        top = obj_pos + jnp.array([0.0, 0.0, self._row(self._top_height, oid)])
         az = jax.random.uniform(keys[4], (), minval=-jnp.pi, maxval=jnp.pi)
         el = jax.random.uniform(keys[5], (), minval=cfg.init_min_elevation, maxval=jnp.pi / 2)
         rad = cfg.init_radius + jax.random.uniform(keys[6], (), maxval=cfg.init_tolerance)
@@ -292,7 +368,7 @@ class PickEnv(Env):
         # Clutter: lying capsules around the object, outside its footprint.
         n_c = cfg.num_clutter
         ck = jax.random.split(keys[8], 3)
-        r_min = self._obj_radius + cfg.clutter_half_length + cfg.clutter_radius + 0.02
+        r_min = self._row(self._obj_radius, oid) + cfg.clutter_half_length + cfg.clutter_radius + 0.02
         cr = jax.random.uniform(ck[0], (n_c,), minval=r_min,
                                 maxval=jnp.maximum(cfg.clutter_max_dist, r_min + 1e-3))
         ca = jax.random.uniform(ck[1], (n_c,), minval=-jnp.pi, maxval=jnp.pi)
@@ -307,17 +383,18 @@ class PickEnv(Env):
         base = jax.random.uniform(ok[2], (), minval=-jnp.pi, maxval=jnp.pi)
         oa = base + jnp.arange(n_o) * (2 * jnp.pi / max(n_o, 1)) + jax.random.uniform(
             ok[3], (n_o,), minval=-0.5, maxval=0.5)
-        obstacle_xy = obj_pos[:2] + (od + self._obj_radius)[:, None] * jnp.stack([jnp.cos(oa), jnp.sin(oa)], -1)
+        obstacle_xy = obj_pos[:2] + (od + self._row(self._obj_radius, oid))[:, None] * jnp.stack([jnp.cos(oa), jnp.sin(oa)], -1)
         return self.compose(keys[0], obj_pos, obj_quat, tcp_pos, tcp_rot, clutter_xy, cyaw,
-                            obstacle_xy, oa + jnp.pi / 2, present)
+                            obstacle_xy, oa + jnp.pi / 2, present, object_id=oid)
 
     def compose(self, rng, obj_pos, obj_quat, tcp_pos, tcp_rot, clutter_xy, clutter_yaw,
-                obstacle_xy, obstacle_yaw, obstacle_present) -> State:
+                obstacle_xy, obstacle_yaw, obstacle_present, object_id=None) -> State:
         """Initial `State` from explicit poses (world frame, m / rad); `reset` samples them.
 
         clutter_xy [num_clutter, 2], clutter_yaw [num_clutter]; obstacle_xy [num_obstacles, 2],
         obstacle_yaw [num_obstacles], obstacle_present bool [num_obstacles] (absent ones are
         parked far away). The arm configuration comes from IK to (tcp_pos, tcp_rot).
+        object_id: int32 [] object of the multi-object batch (required there, else unused).
         """
         cfg = self.config
         q_arm, ik_err = self.kin.ik(self.q_home, tcp_pos, tcp_rot)
@@ -332,6 +409,8 @@ class PickEnv(Env):
             qpos = qpos.at[a + 3:a + 7].set(_yaw_quat(clutter_yaw[i]))
         data = self._make_data()
         data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel), ctrl=jnp.zeros_like(data.ctrl))
+        if self.objects is not None:
+            data = data.replace(userdata=data.userdata.at[0].set(jnp.asarray(object_id, data.userdata.dtype)))
         n_o = cfg.num_obstacles
         obstacle = jnp.zeros((max(n_o, 1), 5))
         if n_o:
@@ -344,7 +423,7 @@ class PickEnv(Env):
             rel = jnp.concatenate([opos - obj_pos, jnp.cos(obstacle_yaw)[:, None],
                                    jnp.sin(obstacle_yaw)[:, None]], -1)
             obstacle = jnp.where(obstacle_present[:, None], rel, 0.0)
-        data = mjx.forward(self.mjx_model, data)
+        data = mjx.forward(self._world_model(data), data)
 
         tcp = self._tcp(data)
         r = tcp[1]
@@ -365,9 +444,10 @@ class PickEnv(Env):
         return State(data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                      metrics=metrics, info=info)
 
-    def _cached_grasp_check(self, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    def _cached_grasp_check(self, pos: np.ndarray, rot: np.ndarray, oids: np.ndarray | None = None) -> np.ndarray:
         """`scripted_grasp_success` over candidates, memoised on disk (the check compiles a
-        batched close+lift; its answer depends only on the model, object and grasps)."""
+        batched close+lift; its answer depends only on the model, object and grasps).
+        `oids` int32 [N]: each candidate's object in the multi-object batch."""
         import hashlib
         import os
 
@@ -376,53 +456,93 @@ class PickEnv(Env):
         h.update(np.ascontiguousarray(pos, np.float32).tobytes())
         h.update(np.ascontiguousarray(rot, np.float32).tobytes())
         h.update(np.ascontiguousarray(self._keypoints).tobytes())
+        if oids is not None:
+            h.update(np.ascontiguousarray(oids, np.int32).tobytes())
+            h.update(repr((self.objects.names, [np.round(c["vert"], 6).tobytes() for c in self.objects.convex])).encode())
         for part in getattr(self.asset, "parts", ()):
             h.update(repr((part.type, np.round(np.asarray(part.size), 6).tolist(),
                            None if part.vertices is None else np.asarray(part.vertices).round(6).tolist())).encode())
         h.update(repr((self.scene.source.name, cfg.ctrl_dt, cfg.n_substeps, cfg.close_steps, cfg.lift_steps,
                        cfg.lift_height, cfg.success_height, cfg.kp, cfg.kd, cfg.solver_iterations,
                        cfg.ls_iterations, cfg.max_contact_points, cfg.max_geom_pairs, cfg.impl,
-                       mujoco.__version__, 1)).encode())
+                       cfg.grasp_check_trials, cfg.grasp_check_pos_noise, cfg.grasp_check_rot_noise,
+                       cfg.object_x, cfg.object_y, PAD_FRICTION, mujoco.__version__, 2)).encode())
         root = os.environ.get("GENJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "genjax"))
         path = os.path.join(root, "grasp_checks", h.hexdigest()[:32] + ".npy")
         if os.path.exists(path):
             ok = np.load(path, allow_pickle=False)
             if ok.shape == (len(pos),):
                 return ok
-        check = jax.jit(jax.vmap(self.scripted_grasp_success))
-        ok = np.asarray(check(jnp.asarray(pos, jnp.float32), jnp.asarray(rot, jnp.float32))).astype(bool)
+        trials = cfg.grasp_check_trials
+        keys = jax.random.split(jax.random.PRNGKey(cfg.object_seed), len(pos) * trials)
+        keys = np.asarray(keys).reshape(len(pos), trials, *keys.shape[1:])
+        oid_arg = np.zeros(len(pos), np.int32) if oids is None else np.asarray(oids, np.int32)
+
+        def one(p, r, o, k):
+            return self.scripted_grasp_success(p, r, None if oids is None else o, k)
+
+        check = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, None, None, 0))))
+        ok = np.ones(len(pos), bool)
+        for s in range(0, len(pos), 256):  # bounded memory: 256 x trials worlds per call
+            sl = slice(s, s + 256)
+            r = check(jnp.asarray(pos[sl], jnp.float32), jnp.asarray(rot[sl], jnp.float32),
+                      jnp.asarray(oid_arg[sl]), jnp.asarray(keys[sl]))
+            ok[sl] = np.asarray(r).all(axis=1)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         tmp = f"{path}.tmp{os.getpid()}.npy"
         np.save(tmp, ok)
         os.replace(tmp, path)
         return ok
 
-    def scripted_grasp_success(self, grasp_pos: jax.Array, grasp_rot: jax.Array) -> jax.Array:
+    def scripted_grasp_success(self, grasp_pos: jax.Array, grasp_rot: jax.Array,
+                               object_id: jax.Array | None = None,
+                               key: jax.Array | None = None) -> jax.Array:
         """Does the scripted close+lift from this pre-grasp TCP pose (object frame, [3] and
-        [3,3]) lift the object? Object at (0.5, 0) on the table, no clutter or obstacles.
-        Unbatched; `vmap` it over candidate grasps. Returns bool []."""
+        [3,3]) lift the object? No clutter or obstacles. With `key=None` the object is at
+        (0.5, 0), yaw 0, and the hand exactly at the grasp; with a key the object gets a random
+        pose in the workspace (`object_x/y`, any yaw) and the hand a perturbation of
+        `grasp_check_pos/rot_noise`, so only grasps robust to a policy's imprecision survive.
+        Unbatched; `vmap` it over candidates (and keys). object_id: int32 [] (multi-object
+        batch). Returns bool []."""
         cfg = self.config
-        obj_pos = jnp.array([0.5, 0.0, self._rest_height + 0.001])
-        obj_quat = jnp.array([1.0, 0.0, 0.0, 0.0])
+        if key is None:
+            xy, yaw = jnp.array([0.5, 0.0]), jnp.zeros(())
+            dpos, drot = jnp.zeros(3), jnp.eye(3)
+        else:
+            k = jax.random.split(key, 4)
+            lo = jnp.array([cfg.object_x[0], cfg.object_y[0]])
+            hi = jnp.array([cfg.object_x[1], cfg.object_y[1]])
+            xy = jax.random.uniform(k[0], (2,), minval=lo, maxval=hi)
+            yaw = jax.random.uniform(k[1], (), minval=-jnp.pi, maxval=jnp.pi)
+            dpos = cfg.grasp_check_pos_noise * jax.random.normal(k[2], (3,))
+            drot = axis_angle_to_mat(cfg.grasp_check_rot_noise * jax.random.normal(k[3], (3,)))
+        obj_pos = jnp.concatenate([xy, jnp.array([self._row(self._rest_height, object_id) + 0.001])])
+        obj_quat = _yaw_quat(yaw)
+        rot = quat_to_mat(obj_quat)
         n_c, n_o = cfg.num_clutter, cfg.num_obstacles
         far = jnp.stack([jnp.full((n_c,), tt.PARK_X), 1.0 + 0.2 * jnp.arange(n_c)], -1)
-        state = self.compose(jax.random.PRNGKey(0), obj_pos, obj_quat, obj_pos + grasp_pos, grasp_rot,
+        state = self.compose(jax.random.PRNGKey(0), obj_pos, obj_quat,
+                             obj_pos + rot @ grasp_pos + dpos, drot @ rot @ grasp_rot,
                              far, jnp.zeros((n_c,)), jnp.zeros((n_o, 2)), jnp.zeros((n_o,)),
-                             jnp.zeros((n_o,), bool))
+                             jnp.zeros((n_o,), bool), object_id=object_id)
         reached = state.info["ik_error"] < 0.01
-        out = self.terminal_phase(state)
+        out = PickEnv.terminal_phase(self, state)  # the pick close+lift, also in subclasses
         return (out.metrics["success"] > 0) & reached
 
     # ---------------------------------------------------------------- step
-    def _grasps_world(self, obj_pos, obj_quat):
+    def _grasps_world(self, obj_pos, obj_quat, oid=None):
+        """Pre-grasp TCP poses in the world [G, 3], [G, 3, 3]; oid: the world's object id
+        (required in the multi-object batch)."""
+        if self.objects is not None and oid is None:
+            raise ValueError("num_objects: pass the world's object id (self._object_id(data))")
         rot = quat_to_mat(obj_quat)
-        gp = obj_pos + self._grasp_pos @ rot.T
-        gr = jnp.einsum("ij,gjk->gik", rot, self._grasp_rot)
+        gp = obj_pos + self._row(self._grasp_pos, oid) @ rot.T
+        gr = jnp.einsum("ij,gjk->gik", rot, self._row(self._grasp_rot, oid))
         return gp, gr
 
     def _reward_terms(self, data, info, jac, tcp_pos, tcp_rot):
         obj_pos, obj_quat = self._object_pose(data.qpos)
-        gp, gr = self._grasps_world(obj_pos, obj_quat)
+        gp, gr = self._grasps_world(obj_pos, obj_quat, self._object_id(data))
         d_grasp = _reward_grasp_keypoint(tcp_pos, tcp_rot, gp, gr)
         moved = jnp.linalg.norm(obj_pos[:2] - info["obj_init_pos"][:2])
         finger = jnp.sum(jnp.abs(data.qpos[self._finger_qadr] - self._finger_open))
@@ -444,7 +564,7 @@ class PickEnv(Env):
         """`tcp`: this data's `_tcp` result when the caller already has it (saves an FK)."""
         p, r, _, vel = self._tcp(data) if tcp is None else tcp
         obj_pos, obj_quat = self._object_pose(data.qpos)
-        kp_w = obj_pos + self._keypoints @ quat_to_mat(obj_quat).T
+        kp_w = obj_pos + self._row(self._keypoints, self._object_id(data)) @ quat_to_mat(obj_quat).T
         parts = [p, mat_to_quat(r), vel, obj_pos, obj_quat, kp_w.reshape(-1),
                  info["obj_init_pos"][:2], data.qpos[self._finger_qadr]]
         if self.config.num_clutter:
@@ -482,6 +602,31 @@ class PickEnv(Env):
         info = {**info, "terminal_pending": last & ~diverged}
         done = (last | diverged).astype(jnp.float32)
         return state.replace(data=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+    def expert_action(self, state: State, standoff: float = 0.04) -> jax.Array:
+        """A scripted reaching policy (unbatched): delta-pose action [6] toward the pre-grasp
+        nearest in gripper key-point distance, first to a stand-off `standoff` m back along
+        its approach axis, then in. It uses privileged state; it is the sanity baseline for
+        the reward and the grasp set, and a scripted teacher for imitation tests."""
+        cfg = self.config
+        p, r, _, _ = self._tcp(state.data)
+        obj_pos, obj_quat = self._object_pose(state.data.qpos)
+        gp, gr = self._grasps_world(obj_pos, obj_quat, self._object_id(state.data))
+        kp = jnp.asarray(_GRIPPER_KEYPOINTS)
+        ee = p + kp @ r.T
+        gk = gp[:, None, :] + jnp.einsum("gij,kj->gki", gr, kp)
+        i = jnp.argmin(jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1))
+        g_pos, g_rot = gp[i], gr[i]
+        approach = g_rot[:, 2]
+        rel = p - g_pos
+        along = jnp.dot(rel, approach)
+        lateral = jnp.linalg.norm(rel - along * approach)
+        rot_err = orientation_error(g_rot, r)
+        aligned = (lateral < 0.01) & (jnp.linalg.norm(rot_err) < 0.1)
+        target = jnp.where(aligned, g_pos, g_pos - standoff * approach)
+        dp = jnp.clip((target - p) / cfg.pos_action_scale, -1.0, 1.0)
+        dr = jnp.clip(rot_err / cfg.rot_action_scale, -1.0, 1.0)
+        return jnp.concatenate([dp, dr])
 
     def terminal_phase(self, state: State) -> State:
         """Scripted close (hold pose) then lift; adds the success bonus."""

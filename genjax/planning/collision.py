@@ -117,11 +117,27 @@ _CHAIN = ("link1", "link2", "link3", "link4", "link5", "link6", "link7", "hand")
 class CheckerConfig:
     """Collision-checker settings."""
 
-    margin: float = cfg_lib.field(0.01, doc="Collision distance: robot-obstacle clearance below this is a collision (m).", low=0.0)
-    resolution: float = cfg_lib.field(0.015, doc="Motion checks: max joint change per interpolation step (rad).", low=1e-4, high=0.5)
-    finger_opening: float = cfg_lib.field(0.04, doc="Fixed finger opening per finger during planning (m).", low=0.0, high=0.04)
-    held_box_spheres: int = cfg_lib.field(3, doc="Spheres per axis covering an in-hand box.", low=1, high=10)
-    include_base: bool = cfg_lib.field(False, doc="Also check link0 (static base; its spheres reach 5 cm below z=0, so a table the robot stands on would always collide).")
+    margin: float = cfg_lib.field(
+        0.01,
+        doc="Collision distance: robot-obstacle clearance below this is a collision (m).",
+        low=0.0,
+    )
+    resolution: float = cfg_lib.field(
+        0.015,
+        doc="Motion checks: max joint change per interpolation step (rad).",
+        low=1e-4,
+        high=0.5,
+    )
+    finger_opening: float = cfg_lib.field(
+        0.04, doc="Fixed finger opening per finger during planning (m).", low=0.0, high=0.04
+    )
+    held_box_spheres: int = cfg_lib.field(
+        3, doc="Spheres per axis covering an in-hand box.", low=1, high=10
+    )
+    include_base: bool = cfg_lib.field(
+        False,
+        doc="Also check link0 (static base; its spheres reach 5 cm below z=0, so a table the robot stands on would always collide).",
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,18 +164,80 @@ class Obstacles:
         sr = np.array([s[1] for s in spheres], np.float32).reshape(-1)
         return cls(bp, bq, bh, sp, sr)
 
+    @classmethod
+    def from_shapes(cls, shapes, base_dir=None) -> Obstacles:
+        """From problem-JSON shape dicts (`envs_mjx.assets.scenes.problems`). Boxes and spheres
+        are exact; a cylinder becomes its bounding box and a mesh the bounding box of its
+        scaled vertices in the mesh frame (conservative: each substitute contains the shape)."""
+        boxes, spheres = [], []
+        for o in shapes:
+            t = o["type"]
+            if t == "box":
+                boxes.append((o["position"], o["quaternion_wxyz"], o["half_extents"]))
+            elif t == "sphere":
+                spheres.append((o["position"], o["radius"]))
+            elif t == "cylinder":
+                r, h = o["radius"], o["half_length"]
+                boxes.append((o["position"], o["quaternion_wxyz"], (r, r, h)))
+            elif t == "mesh":
+                boxes.append(_mesh_box(o, base_dir))
+            else:
+                raise ValueError(f"type: unknown obstacle type {t!r}")
+        return cls.make(boxes=boxes, spheres=spheres)
+
     def padded(self) -> Obstacles:
         """At least one box and one sphere (dummies 1 km away) so reductions never see 0."""
         far = np.float32(1e3)
-        bp, bq, bh, sp, sr = self.box_pos, self.box_quat, self.box_half, self.sphere_pos, self.sphere_radius
+        bp, bq, bh, sp, sr = (
+            self.box_pos,
+            self.box_quat,
+            self.box_half,
+            self.sphere_pos,
+            self.sphere_radius,
+        )
         if len(bp) == 0:
-            bp, bq, bh = np.full((1, 3), far, np.float32), np.array([[1, 0, 0, 0]], np.float32), np.full((1, 3), 1e-3, np.float32)
+            bp, bq, bh = (
+                np.full((1, 3), far, np.float32),
+                np.array([[1, 0, 0, 0]], np.float32),
+                np.full((1, 3), 1e-3, np.float32),
+            )
         if len(sp) == 0:
             sp, sr = np.full((1, 3), far, np.float32), np.full((1,), 1e-3, np.float32)
         return Obstacles(bp, bq, bh, sp, sr)
 
 
-def box_sdf(points: jax.Array, box_pos: jax.Array, box_rot: jax.Array, box_half: jax.Array) -> jax.Array:
+def _mesh_box(o: dict, base_dir=None) -> tuple:
+    """(pos, quat, half) of the bounding box, in the mesh frame, of a mesh shape dict."""
+    import os
+
+    import trimesh
+
+    path = o["path"]
+    if base_dir is not None and not os.path.isabs(path):
+        path = os.path.join(base_dir, path)
+    v = np.asarray(trimesh.load(path, force="mesh").vertices, np.float64)
+    v = v * np.asarray(o["scale"], np.float64)
+    lo, hi = v.min(0), v.max(0)
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, np.asarray(o["quaternion_wxyz"], np.float64))
+    pos = np.asarray(o["position"], np.float64) + rot.reshape(3, 3) @ ((lo + hi) / 2)
+    return pos, o["quaternion_wxyz"], (hi - lo) / 2
+
+
+def held_object(shape: dict | None) -> dict:
+    """CollisionChecker keyword arguments for an in-hand problem-JSON shape (hand frame):
+    a sphere is itself, anything else the box that contains it."""
+    if shape is None:
+        return {}
+    if shape["type"] == "sphere":
+        return {"held_sphere": (shape["position"], shape["radius"])}
+    obs = Obstacles.from_shapes([shape])
+    return {"held_box": (obs.box_pos[0], obs.box_quat[0], obs.box_half[0])}
+
+
+def box_sdf(
+    points: jax.Array, box_pos: jax.Array, box_rot: jax.Array, box_half: jax.Array
+) -> jax.Array:
     """Signed distance (m) from `points` [..., 3] to a box (centre [3], rotation [3, 3] box to
     world, half extents [3]); negative inside."""
     local = (points - box_pos) @ box_rot  # row-vector form of R^T (p - c)
@@ -169,8 +247,13 @@ def box_sdf(points: jax.Array, box_pos: jax.Array, box_rot: jax.Array, box_half:
     return outside + inside
 
 
-def sphere_box_distance(centres: jax.Array, radii: jax.Array, box_pos: jax.Array, box_quat: jax.Array,
-                        box_half: jax.Array) -> jax.Array:
+def sphere_box_distance(
+    centres: jax.Array,
+    radii: jax.Array,
+    box_pos: jax.Array,
+    box_quat: jax.Array,
+    box_half: jax.Array,
+) -> jax.Array:
     """Signed distance (m) between spheres (centres [S, 3], radii [S]) and boxes (pos [B, 3],
     quat [B, 4] wxyz, half extents [B, 3]): float [S, B], negative when they overlap."""
     rot = quat_to_mat(box_quat)  # [B, 3, 3]
@@ -178,7 +261,9 @@ def sphere_box_distance(centres: jax.Array, radii: jax.Array, box_pos: jax.Array
     return d - radii[:, None]
 
 
-def sphere_sphere_distance(centres: jax.Array, radii: jax.Array, pos: jax.Array, radius: jax.Array) -> jax.Array:
+def sphere_sphere_distance(
+    centres: jax.Array, radii: jax.Array, pos: jax.Array, radius: jax.Array
+) -> jax.Array:
     """Signed distance (m) between spheres [S] and spheres [K]: float [S, K]."""
     return jnp.linalg.norm(centres[:, None] - pos[None], axis=-1) - radii[:, None] - radius[None]
 
@@ -206,8 +291,9 @@ def default_kinematics() -> PandaKinematics:
     return PandaKinematics.from_model(spec.compile())
 
 
-def _robot_spheres(finger_opening: float, held: np.ndarray | None, include_base: bool
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def _robot_spheres(
+    finger_opening: float, held: np.ndarray | None, include_base: bool
+) -> tuple[np.ndarray, np.ndarray]:
     """(body index per sphere [S] into [link0, link1..hand], local (x,y,z,r) [S, 4])."""
     idx, local = [], []
     for b, name in enumerate(("link0",) + _CHAIN):
@@ -228,7 +314,133 @@ def _robot_spheres(finger_opening: float, held: np.ndarray | None, include_base:
     return np.array(idx), np.array(local, np.float32)
 
 
-_COMPILED: dict = {}
+def _rounded_box_params(obs: Obstacles) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every obstacle as a rounded box: (centre [K, 3], world-to-box rotation rows [K, 3, 3],
+    half extents [K, 3], rounding radius [K]); a sphere is a zero-size box rounded by its
+    radius, so one signed distance serves both."""
+    rot = np.zeros((len(obs.box_quat), 9))
+    for i, q in enumerate(obs.box_quat):
+        mujoco.mju_quat2Mat(rot[i], np.asarray(q, np.float64))
+    rows = rot.reshape(-1, 3, 3).transpose(0, 2, 1)  # row i of R^T = box axis i in world
+    n_s = len(obs.sphere_pos)
+    centre = np.concatenate([obs.box_pos, obs.sphere_pos]).astype(np.float32)
+    rows = np.concatenate([rows, np.repeat(np.eye(3)[None], n_s, 0)]).astype(np.float32)
+    half = np.concatenate([obs.box_half, np.zeros((n_s, 3))]).astype(np.float32)
+    rnd = np.concatenate([np.zeros(len(obs.box_pos)), obs.sphere_radius]).astype(np.float32)
+    return centre, rows, half, rnd
+
+
+def _rounded_box_sdf_np(p: np.ndarray, centre, rows, half, rnd) -> np.ndarray:
+    """Host signed distance from points p [S, 3] to rounded boxes [K]: [S, K]."""
+    local = np.einsum("kij,skj->ski", rows, p[:, None] - centre[None])
+    q = np.abs(local) - half[None]
+    out = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(-1), 0.0)
+    return out - rnd[None]
+
+
+_ZERO_FRAMES: dict[int, tuple] = {}
+
+
+def _zero_frames(kin: PandaKinematics) -> tuple[np.ndarray, ...]:
+    """`kin.frames` at q = 0 as float64 numpy, once per kinematics (one jit, not dozens of
+    eager op compiles per checker)."""
+    if id(kin) not in _ZERO_FRAMES:
+        out = jax.jit(kin.frames)(jnp.zeros(7, jnp.float32))
+        _ZERO_FRAMES[id(kin)] = (kin, tuple(np.asarray(a, np.float64) for a in out))
+    return _ZERO_FRAMES[id(kin)][1]
+
+
+def reach_balls(
+    kin: PandaKinematics, sphere_body: np.ndarray, sphere_local: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each robot sphere a world-fixed ball (centre [S, 3], radius [S]) that contains
+    its centre in every configuration (any q, not only inside the limits).
+
+    By the triangle inequality along the chain: distances between points fixed in one link
+    (joint anchors, sphere centres) never change. A link1 point circles the joint-1 axis
+    (ball about its projection on the axis); deeper points stay within (joint-2 anchor's
+    distance to the joint-1 axis) + the anchor-to-anchor lengths up to its link + its own
+    distance to that link's joint anchor, of the projection of joint 2's anchor on axis 1."""
+    ps, rs, anchors, axes = _zero_frames(kin)
+    base_p = np.asarray(kin.base_pos, np.float64)
+    base_r = np.zeros(9)
+    mujoco.mju_quat2Mat(base_r, np.asarray(kin.base_quat, np.float64))
+    base_r = base_r.reshape(3, 3)
+    ps = np.concatenate([base_p[None], ps])
+    rs = np.concatenate([base_r[None], rs])
+    # hinge index per body in [link0, link1..hand]: -1 for link0, else the last hinge.
+    hinge = [-1]
+    last = -1
+    for i, j in enumerate(kin.joint_index):
+        if j >= 0:
+            last = i
+        hinge.append(last)
+    a1, w1 = anchors[0], axes[0] / np.linalg.norm(axes[0])
+    a2 = anchors[1]
+    c2 = a1 + np.dot(a2 - a1, w1) * w1  # world-fixed: a2 circles axis 1 about it
+    e2 = np.linalg.norm(a2 - c2)
+    chain = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(anchors, axis=0), axis=1))])
+    world = ps[sphere_body] + np.einsum("sij,sj->si", rs[sphere_body], sphere_local[:, :3])
+    centre, radius = np.zeros_like(world), np.zeros(len(world))
+    for s, b in enumerate(sphere_body):
+        h = hinge[b]
+        x = world[s]
+        if h < 0:  # the static base
+            centre[s] = x
+        elif h == 0:  # link1
+            centre[s] = a1 + np.dot(x - a1, w1) * w1
+            radius[s] = np.linalg.norm(x - centre[s])
+        else:
+            centre[s] = c2
+            radius[s] = e2 + (chain[h] - chain[1]) + np.linalg.norm(x - anchors[h])
+    return centre.astype(np.float32), (radius + 1e-4).astype(np.float32)
+
+
+def _bucket(n: int, low: int, base: int = 2) -> int:
+    """Smallest power of `base` >= n, at least `low` (padded shapes: few compiles)."""
+    k = 1
+    while k < n:
+        k *= base
+    return max(low, k)
+
+
+_COMPILED: dict[int, tuple[PandaKinematics, object]] = {}
+
+
+def _compiled_distance(kin: PandaKinematics):
+    """One jitted batched distance per kinematics, shared by every checker of the process.
+
+    Scene and robot arrive as arguments (not constants), so new scenes, held objects and
+    culled pair lists only recompile when their padded sizes change."""
+
+    def one(q, sphere_body, sphere_local, centre, rows, half, rnd):
+        ps, rs, _, _ = kin.frames(q)
+        base_p = jnp.asarray(kin.base_pos, jnp.float32)[None]
+        base_r = quat_to_mat(jnp.asarray(kin.base_quat, jnp.float32))[None]
+        ps = jnp.concatenate([base_p, ps])
+        rs = jnp.concatenate([base_r, rs])
+        c = ps[sphere_body] + jnp.einsum("sij,sj->si", rs[sphere_body], sphere_local[:, :3])
+        x = c[:, None, :] - centre  # [S, K, 3]: each sphere against its own candidate list
+        # Rotation written out component-wise: elementwise ops fuse into one loop with the
+        # final min (a dot or a gather of per-configuration values here runs memory-bound,
+        # ~8x slower on CPU).
+        q3 = [
+            jnp.abs(
+                x[..., 0] * rows[..., i, 0]
+                + x[..., 1] * rows[..., i, 1]
+                + x[..., 2] * rows[..., i, 2]
+            )
+            - half[..., i]
+            for i in range(3)
+        ]
+        m3 = [jnp.maximum(v, 0.0) for v in q3]
+        outside = jnp.sqrt(m3[0] * m3[0] + m3[1] * m3[1] + m3[2] * m3[2])
+        inside = jnp.minimum(jnp.maximum(jnp.maximum(q3[0], q3[1]), q3[2]), 0.0)
+        return (outside + inside - rnd).min()
+
+    if id(kin) not in _COMPILED:  # keyed by identity; the entry keeps `kin` alive
+        _COMPILED[id(kin)] = (kin, jax.jit(jax.vmap(one, in_axes=(0,) + (None,) * 6)))
+    return _COMPILED[id(kin)][1]
 
 
 class CollisionChecker:
@@ -237,29 +449,80 @@ class CollisionChecker:
     `check(qs)` answers thousands of configurations per call (one jitted JAX computation;
     batch sizes are padded to powers of two so few shapes compile). `n_checks` counts the
     configurations checked, for the expert's statistics.
+
+    Speed: obstacles are culled per robot sphere once per scene. Each sphere's centre stays
+    inside a world-fixed ball in every configuration (`reach_balls`); only obstacles whose
+    signed distance from that ball is below `margin` + the sphere radius are candidates of
+    that sphere, and each call is one fused elementwise kernel over [spheres, candidates]
+    (rounded-box signed distance: boxes and spheres alike). The culling is exact for
+    `check`: a dropped pair can never come within the margin. `distance` is exact whenever
+    the true distance is at most the margin and otherwise may over-estimate it (dropped
+    obstacles are not looked at). `n_pairs` / `n_pairs_all`: tested vs all sphere-obstacle
+    pairs.
     """
 
-    def __init__(self, obstacles: Obstacles, cfg: CheckerConfig | None = None,
-                 kinematics: PandaKinematics | None = None, held_box=None):
-        """`held_box`: optional (pos [3], quat [4], half [3]) of an object in the hand frame."""
+    def __init__(
+        self,
+        obstacles: Obstacles,
+        cfg: CheckerConfig | None = None,
+        kinematics: PandaKinematics | None = None,
+        held_box=None,
+        held_sphere=None,
+    ):
+        """`held_box`: optional (pos [3], quat [4], half [3]) of an object in the hand frame;
+        `held_sphere`: optional (pos [3], radius) in the hand frame."""
         self.cfg = cfg_lib.validate(cfg or CheckerConfig())
         self.kin = kinematics or default_kinematics()
         self.obstacles = obstacles
         held = None
         if held_box is not None:
             held = held_box_spheres(*held_box, n=self.cfg.held_box_spheres)
-        self.sphere_body, self.sphere_local = _robot_spheres(self.cfg.finger_opening, held, self.cfg.include_base)
+        if held_sphere is not None:
+            s = np.array([[*held_sphere[0], held_sphere[1]]], np.float32)
+            held = s if held is None else np.concatenate([held, s])
+        self.sphere_body, self.sphere_local = _robot_spheres(
+            self.cfg.finger_opening, held, self.cfg.include_base
+        )
         self.lower = np.asarray(self.kin.lower, np.float32)
         self.upper = np.asarray(self.kin.upper, np.float32)
-        obs = obstacles.padded()
-        self._obs = tuple(jnp.asarray(a) for a in (obs.box_pos, obs.box_quat, obs.box_half,
-                                                   obs.sphere_pos, obs.sphere_radius))
-        # One compiled function per (kinematics, robot spheres), shared by all checkers: new
-        # scenes with the same obstacle counts and batch bucket reuse it without recompiling.
-        key = (id(self.kin), self.sphere_body.tobytes(), self.sphere_local.tobytes())
-        if key not in _COMPILED:
-            _COMPILED[key] = (self.kin, jax.jit(jax.vmap(self._distance_one, in_axes=(0, None))))
-        self._distance = _COMPILED[key][1]
+        centre, rows, half, rnd = _rounded_box_params(obstacles)
+        ball_c, ball_r = reach_balls(self.kin, self.sphere_body, self.sphere_local)
+        reach = ball_r + self.sphere_local[:, 3] + self.cfg.margin
+        near = _rounded_box_sdf_np(ball_c, centre, rows, half, rnd) < reach[:, None]
+        counts = near.sum(1)
+        self.n_pairs = int(counts.sum())
+        self.n_pairs_all = near.size
+        # Per-sphere candidate lists, padded to a common length K (and the sphere count to
+        # S) with a point 1 km away, so each call is one dense [S, K] kernel.
+        # Multiples of 32: little padding, and scenes of similar size share one compile.
+        n_s = max(64, -(-len(near) // 32) * 32)
+        n_k = max(32, -(-int(counts.max(initial=0)) // 32) * 32)
+        idx = np.zeros((n_s, n_k), int)
+        valid = np.zeros((n_s, n_k), bool)
+        for s in range(len(near)):
+            ks = np.nonzero(near[s])[0]
+            idx[s, : len(ks)], valid[s, : len(ks)] = ks, True
+        if len(centre) == 0:
+            centre, rows = np.zeros((1, 3), np.float32), np.eye(3, dtype=np.float32)[None]
+            half, rnd = np.zeros((1, 3), np.float32), np.zeros(1, np.float32)
+        radius = np.zeros(n_s, np.float32)
+        radius[: len(self.sphere_local)] = self.sphere_local[:, 3]
+        body = np.zeros(n_s, np.int32)
+        body[: len(self.sphere_body)] = self.sphere_body
+        local = np.zeros((n_s, 4), np.float32)
+        local[: len(self.sphere_local)] = self.sphere_local
+        self._args = tuple(
+            jnp.asarray(a)
+            for a in (
+                body,
+                local,
+                np.where(valid[..., None], centre[idx], 1e3).astype(np.float32),
+                rows[idx].astype(np.float32),
+                half[idx].astype(np.float32),
+                (rnd[idx] + radius[:, None]).astype(np.float32),
+            )
+        )
+        self._distance = _compiled_distance(self.kin)
         self.n_checks = 0
 
     @property
@@ -275,21 +538,16 @@ class CollisionChecker:
         rs = jnp.concatenate([base_r, rs])[self.sphere_body]
         return ps + jnp.einsum("sij,sj->si", rs, jnp.asarray(self.sphere_local[:, :3]))
 
-    def _distance_one(self, q: jax.Array, obs) -> jax.Array:
-        bp, bq, bh, sp, sr = obs
-        c = self.sphere_centres(q)
-        r = jnp.asarray(self.sphere_local[:, 3])
-        d_box = sphere_box_distance(c, r, bp, bq, bh)
-        d_sph = sphere_sphere_distance(c, r, sp, sr)
-        return jnp.minimum(d_box.min(), d_sph.min())
-
     def distance(self, qs) -> np.ndarray:
-        """Smallest robot-obstacle signed distance (m) for configurations `qs` [N, 7]: [N]."""
+        """Smallest robot-obstacle signed distance (m) for configurations `qs` [N, 7]: [N]
+        (1e3-ish when no obstacle is ever in reach)."""
         qs = np.asarray(qs, np.float32).reshape(-1, 7)
         n = len(qs)
-        size = max(64, 1 << int(np.ceil(np.log2(max(n, 1)))))
-        pad = np.concatenate([qs, np.repeat(qs[-1:] if n else np.zeros((1, 7), np.float32), size - n, 0)])
-        return np.asarray(self._distance(jnp.asarray(pad), self._obs))[:n]
+        size = _bucket(n, 1, base=4)  # 1, 4, 16, ...: one compile per bucket and scene size
+        pad = np.concatenate(
+            [qs, np.repeat(qs[-1:] if n else np.zeros((1, 7), np.float32), size - n, 0)]
+        )
+        return np.asarray(self._distance(jnp.asarray(pad), *self._args))[:n]
 
     def in_limits(self, qs) -> np.ndarray:
         """Joint-limit test for `qs` [N, 7] (rad): bool [N]."""

@@ -8,6 +8,13 @@ checked by a custom `MotionValidator` that densifies each edge to `checker.cfg.r
 and tests all its states in one batched call. Approximate solutions are kept: the path is
 executed (interpolated and re-checked) and its reached state becomes the goal (hindsight
 relabelling, thesis ch.5).
+
+Determinism. A wall-clock budget makes plans depend on machine load. `max_checks` is a
+deterministic budget instead: planning (and simplification, `simplify_checks`) stops after
+that many collision-checked configurations, and `seed` resets OMPL's seed generator before
+the planner is built, so the same problem gives the same path in any process (the data
+engine relies on this). `time_limit` then only caps a runaway plan (status ends in
+"(time cap)" when it fired: the one non-deterministic outcome).
 """
 
 from __future__ import annotations
@@ -24,7 +31,16 @@ from envs_mjx.core import config as cfg_lib
 from genjax.planning.collision import CollisionChecker
 
 #: Planners of ompl 2.0.1 offered here. RRTConnect never reports approximate solutions.
-PLANNERS = ("BITstar", "AORRTC", "RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "PRMstar", "FMT")
+PLANNERS = (
+    "BITstar",
+    "AORRTC",
+    "RRTConnect",
+    "RRT",
+    "RRTstar",
+    "InformedRRTstar",
+    "PRMstar",
+    "FMT",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,9 +49,29 @@ class ExpertConfig:
 
     planner: str = cfg_lib.field("BITstar", doc="OMPL 2.0.1 geometric planner.", choices=PLANNERS)
     time_limit: float = cfg_lib.field(5.0, doc="Planning budget per problem (s).", low=0.01)
-    stop_at_first_solution: bool = cfg_lib.field(False, doc="Return as soon as an exact solution exists (else use the whole budget to improve it).")
-    simplify: bool = cfg_lib.field(True, doc="Shortcut-simplify the solution path (OMPL PathSimplifier).")
-    goal_threshold: float = cfg_lib.field(1e-3, doc="Joint-space distance counting as reaching the goal (rad).", low=0.0)
+    stop_at_first_solution: bool = cfg_lib.field(
+        False,
+        doc="Return as soon as an exact solution exists (else use the whole budget to improve it).",
+    )
+    simplify: bool = cfg_lib.field(
+        True, doc="Shortcut-simplify the solution path (OMPL PathSimplifier)."
+    )
+    goal_threshold: float = cfg_lib.field(
+        1e-3, doc="Joint-space distance counting as reaching the goal (rad).", low=0.0
+    )
+    max_checks: int = cfg_lib.field(
+        0,
+        doc="Deterministic budget: stop planning after this many collision-checked configurations (0: wall-clock time_limit only).",
+        low=0,
+    )
+    simplify_checks: int = cfg_lib.field(
+        20000, doc="With max_checks: collision-check budget of the path simplification.", low=0
+    )
+    seed: int = cfg_lib.field(
+        -1,
+        doc="Reset OMPL's seed generator to this value before planning (-1: leave it; needed for reproducible plans).",
+        low=-1,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,12 +117,23 @@ def plan(checker: CollisionChecker, start, goal, cfg: ExpertConfig | None = None
     cfg = cfg_lib.validate(cfg or ExpertConfig())
     start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
     n0 = checker.n_checks
-    fail = dict(path=None, goal=goal, exact=False, relabelled=False, planning_time=0.0, planner=cfg.planner)
+    fail = dict(
+        path=None, goal=goal, exact=False, relabelled=False, planning_time=0.0, planner=cfg.planner
+    )
     ok = checker.check(np.stack([start, goal]))
     if not ok[0] or not ok[1]:
-        return PlanResult(**fail, collision_checks=checker.n_checks - n0,
-                          status="invalid start" if not ok[0] else "invalid goal")
+        return PlanResult(
+            **fail,
+            collision_checks=checker.n_checks - n0,
+            status="invalid start" if not ok[0] else "invalid goal",
+        )
 
+    if cfg.seed >= 0:
+        # OMPL seeds each RNG it creates from one generator; a later setSeed only rewinds that
+        # generator to the process's first seed (logging an error, silenced here). So every
+        # plan passes the same seed and starts from the same RNG stream in any process.
+        ou.setLogLevel(ou.LogLevel.LOG_NONE)
+        ou.RNG.setSeed(int(cfg.seed) or 1)
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
     space = ob.RealVectorStateSpace(7)
     bounds = ob.RealVectorBounds(7)
@@ -105,18 +152,42 @@ def plan(checker: CollisionChecker, start, goal, cfg: ExpertConfig | None = None
     ss.setup()
 
     t0 = time.perf_counter()
+    capped = [False]
+    n_base = [checker.n_checks]
+
+    def budget(limit: int):
+        def done() -> bool:
+            if time.perf_counter() - t0 > cfg.time_limit:
+                capped[0] = True
+                return True
+            return checker.n_checks - n_base[0] >= limit
+
+        return ob.PlannerTerminationCondition(done)
+
+    ptc = (
+        budget(cfg.max_checks)
+        if cfg.max_checks > 0
+        else ob.timedPlannerTerminationCondition(cfg.time_limit)
+    )
     if cfg.stop_at_first_solution:
-        ptc = ob.plannerOrTerminationCondition(ob.timedPlannerTerminationCondition(cfg.time_limit),
-                                               ob.exactSolnPlannerTerminationCondition(ss.getProblemDefinition()))
-        status = ss.solve(ptc)
-    else:
-        status = ss.solve(cfg.time_limit)
+        ptc = ob.plannerOrTerminationCondition(
+            ptc, ob.exactSolnPlannerTerminationCondition(ss.getProblemDefinition())
+        )
+    status = ss.solve(ptc)
     if cfg.simplify and ss.haveSolutionPath():
-        ss.simplifySolution(min(1.0, cfg.time_limit))
+        if cfg.max_checks > 0:
+            n_base[0] = checker.n_checks
+            ss.simplifySolution(budget(cfg.simplify_checks))
+        else:
+            ss.simplifySolution(min(1.0, cfg.time_limit))
+    status = str(status) + (" (time cap)" if capped[0] else "")
     elapsed = time.perf_counter() - t0
     if not ss.haveSolutionPath():
-        return PlanResult(**{**fail, "planning_time": elapsed}, collision_checks=checker.n_checks - n0,
-                          status=str(status))
+        return PlanResult(
+            **{**fail, "planning_time": elapsed},
+            collision_checks=checker.n_checks - n0,
+            status=str(status),
+        )
     p = ss.getSolutionPath()
     path = np.array([[p.getState(k)[i] for i in range(7)] for k in range(p.getStateCount())])
     exact = bool(ss.haveExactSolutionPath())
@@ -124,9 +195,16 @@ def plan(checker: CollisionChecker, start, goal, cfg: ExpertConfig | None = None
     relabelled = not exact or not np.allclose(reached, goal, atol=cfg.goal_threshold)
     if exact and not relabelled:
         path[-1] = goal
-    return PlanResult(path=path, goal=path[-1].copy(), exact=exact, relabelled=relabelled,
-                      planning_time=elapsed, collision_checks=checker.n_checks - n0,
-                      status=str(status), planner=cfg.planner)
+    return PlanResult(
+        path=path,
+        goal=path[-1].copy(),
+        exact=exact,
+        relabelled=relabelled,
+        planning_time=elapsed,
+        collision_checks=checker.n_checks - n0,
+        status=str(status),
+        planner=cfg.planner,
+    )
 
 
 def execute_path(checker: CollisionChecker, path) -> tuple[np.ndarray, np.ndarray]:
@@ -140,8 +218,16 @@ def execute_path(checker: CollisionChecker, path) -> tuple[np.ndarray, np.ndarra
     last = int(np.argmin(free)) - 1  # index of the last free state before the first collision
     last = max(last, 0)
     # Keep the original waypoints passed before `last`, then the reached state.
-    seg = np.cumsum([1] + [max(1, int(np.ceil(np.max(np.abs(b - a)) / checker.cfg.resolution)))
-                           for a, b in zip(path[:-1], path[1:], strict=True)]) - 1
+    seg = (
+        np.cumsum(
+            [1]
+            + [
+                max(1, int(np.ceil(np.max(np.abs(b - a)) / checker.cfg.resolution)))
+                for a, b in zip(path[:-1], path[1:], strict=True)
+            ]
+        )
+        - 1
+    )
     kept = path[seg < last]
-    out = np.concatenate([kept, dense[last:last + 1]])
+    out = np.concatenate([kept, dense[last : last + 1]])
     return out, dense[last].copy()

@@ -31,8 +31,15 @@ class SmoothedPath:
     reason: str
 
 
-def smooth_path(path, checker=None, n_waypoints: int = 50, max_step: float = 0.1,
-                vel_limits=VEL_LIMITS, acc_limits=ACC_LIMITS, dense: int = 2000) -> SmoothedPath:
+def smooth_path(
+    path,
+    checker=None,
+    n_waypoints: int = 50,
+    max_step: float = 0.1,
+    vel_limits=VEL_LIMITS,
+    acc_limits=ACC_LIMITS,
+    dense: int = 2000,
+) -> SmoothedPath:
     """Smooths a joint path [T, 7] (rad, T >= 2) to `n_waypoints` time-parameterised waypoints.
 
     `checker`: optional `CollisionChecker`; the result is then rejected when the

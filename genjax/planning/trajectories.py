@@ -33,8 +33,9 @@ def relabel(traj: Trajectory) -> Trajectory:
 def reverse(traj: Trajectory) -> Trajectory:
     """Start and goal swapped, waypoints reversed (the reversed motion is equally free)."""
     wps = np.array(traj.waypoints[::-1], copy=True)
-    return dataclasses.replace(traj, start=wps[0].copy(), goal=wps[-1].copy(),
-                               waypoints=wps, reversed=not traj.reversed)
+    return dataclasses.replace(
+        traj, start=wps[0].copy(), goal=wps[-1].copy(), waypoints=wps, reversed=not traj.reversed
+    )
 
 
 def with_reversed(trajs: list[Trajectory]) -> list[Trajectory]:

@@ -39,6 +39,10 @@ TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 MENAGERIE_HOME = np.array([0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853])
 #: Max finger opening per finger (m); the hand opens to 2x this.
 FINGER_MAX = 0.04
+#: Sliding friction of the finger pads (rubber-like). Measured with a scripted close + lift of
+#: 32 antipodal grasps of the default 3.7 x 7 x 3.6 cm block (CPU MuJoCo, 5 solver
+#: iterations): pad friction 1.0 lifted 31%, 1.5 lifted 78%, 2.0 lifted 84%.
+PAD_FRICTION = 2.0
 
 # Collision geometry shared by both sources (menagerie mjx_panda's primitives), in the
 # finger's own frame with +y the opening direction.
@@ -187,7 +191,7 @@ def _normalise(spec: mujoco.MjSpec, source: str) -> mujoco.MjSpec:
             pos = np.array(pad["pos"]) * np.array([1.0, sign, 1.0])
             body.add_geom(name=f"{side}_pad{i}", type=mujoco.mjtGeom.mjGEOM_BOX, group=3,
                           size=pad["size"], pos=pos, quat=pad["quat"],
-                          friction=[1.0, 0.005, 0.0001], solref=[0.01, 1.0],
+                          friction=[PAD_FRICTION, 0.005, 0.0001], solref=[0.01, 1.0],
                           solimp=[0.99, 0.995, 0.01, 0.5, 2.0], condim=3)
         joint.damping, joint.armature = [10.0, 0.0, 0.0], 0.0
         joint.range = [0.0, FINGER_MAX]

@@ -1,0 +1,17 @@
+# GPU: PPO pick (full preset) towards time-to-90%-success, resumable across device calls.
+# Usage (device tool): bash benchmarks/ppo_pick_gpu.sh SECONDS [NUM_ENVS] [UPDATES] [extra genjax-train flags]
+# The run directory lives on the GPU machine (/tmp/genjax_run); a second call on the same warm
+# machine resumes it (--resume) with the XLA cache warm. Progress is copied to $OUT as it goes.
+source benchmarks/gpu_setup.sh
+SECS=${1:-540}; NE=${2:-4096}; UPD=${3:-650}; shift 3 || true
+RUN=/tmp/genjax_run
+RESUME=""; [ -d $RUN/checkpoints ] && RESUME="--resume"
+export JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
+export PYTHONUNBUFFERED=1
+( while sleep 20; do cp $RUN/metrics.jsonl $RUN/config.json $OUT/ 2>/dev/null; done ) &
+START=$(date +%s)
+timeout $SECS python3 -m genjax.cli train pick --preset full --num-envs $NE --updates $UPD \
+  --out $RUN $RESUME "$@" 2>&1 | grep -v -i "warn" | tr '\r' '\n' | grep -v "it/s\]$" | tail -40
+echo "call wall $(( $(date +%s) - START )) s, resume='$RESUME'"
+cp $RUN/metrics.jsonl $RUN/config.json $RUN/eval.json $RUN/curve.png $OUT/ 2>/dev/null
+ls $RUN $RUN/checkpoints 2>/dev/null | head -20

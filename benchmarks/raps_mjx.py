@@ -1,0 +1,127 @@
+"""RAPS-PPO in MJX: train a high-level PPO policy over RAPS primitives on the lift and door
+replicas and record success vs wall-clock.
+
+    python benchmarks/raps_mjx.py --json benchmarks/results/raps_mjx_gpu.json           # GPU, full preset
+    python benchmarks/raps_mjx.py --small --json benchmarks/results/raps_mjx_cpu.json   # CPU, minutes
+
+Every jitted call of `genjax.rl.ppo.train` appends {wall_s (since the start of training,
+compile included), env_steps (primitive steps), low_level_steps, success_rate (training
+episodes finished in the call), reward}; the end adds a deterministic evaluation. With
+`--export DIR` the final policy is exported per task (`DIR/<task>`) with the env and RAPS
+settings in its metadata, so `genjax replay DIR/<task> --task <task>` replays it on CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def run_task(
+    task: str,
+    preset: dict,
+    num_envs: int | None,
+    updates: int | None,
+    export: str | None,
+    seed: int = 0,
+) -> dict:
+    import jax
+
+    import envs_mjx
+    from envs_mjx.core.config import apply_overrides
+    from envs_mjx.raps import RapsConfig, RapsWrapper
+    from genjax.rl.ppo import PPOConfig, train
+
+    ppo = dict(preset["ppo"])
+    if num_envs:
+        ppo.update(num_envs=num_envs, minibatch_size=num_envs * ppo["unroll_length"] // 10)
+    if updates:
+        ppo["num_updates"] = updates
+    ppo["seed"] = seed
+    raps = RapsConfig(**preset["raps"])
+    env = RapsWrapper(envs_mjx.make(task, **preset["env"]), raps)
+    cfg = apply_overrides(PPOConfig(), ppo)
+    curve, t0 = [], time.perf_counter()
+    steps_per_primitive = float(sum(raps.primitive_steps()) / raps.num_primitives)
+
+    def progress(env_steps: int, m: dict) -> None:
+        rec = {
+            "wall_s": time.perf_counter() - t0,
+            "env_steps": int(env_steps),
+            "low_level_steps": int(env_steps * steps_per_primitive),
+            "success_rate": m.get("episode/success_rate"),
+            "reward": m.get("episode/reward"),
+            "eval_success_rate": m.get("eval/success_rate"),
+        }
+        curve.append(rec)
+        print(
+            f"[{task}] {rec['wall_s']:7.1f}s steps={env_steps} success={rec['success_rate']} "
+            f"reward={rec['reward']} eval={rec['eval_success_rate']}",
+            flush=True,
+        )
+
+    res = train(env, cfg, progress_fn=progress)
+    final = {k: v for k, v in res.metrics.items() if k.startswith("eval/")}
+    if export:
+        from genjax.export import export_policy
+
+        raps_meta = {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(raps).items()
+        }
+        export_policy(
+            os.path.join(export, task),
+            res.params[1],
+            res.params[0],
+            res.networks.config,
+            env.observation_size,
+            env.action_size,
+            metadata={"env": task, "env_overrides": preset["env"], "raps": raps_meta},
+            platforms=("cpu",),
+        )
+    return {
+        "task": task,
+        "num_envs": cfg.num_envs,
+        "updates": cfg.updates_total(),
+        "gamma": cfg.gamma,
+        "raps": dataclasses.asdict(raps),
+        "curve": curve,
+        "final_eval": final,
+        "train_wall_s": time.perf_counter() - t0,
+        "device": str(jax.devices()[0]),
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--small", action="store_true", help="the CPU preset (64 worlds)")
+    p.add_argument("--tasks", default="raps_lift,raps_door")
+    p.add_argument("--num-envs", type=int, default=0)
+    p.add_argument("--updates", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--export", default=None, help="export the final policies under this dir")
+    p.add_argument("--json", default=None, help="write results here (atomically)")
+    a = p.parse_args(argv)
+    from experiments.raps import EXPERIMENTS
+
+    out = {"benchmark": "raps_mjx", "preset": "small" if a.small else "full", "tasks": []}
+    for task in a.tasks.split(","):
+        preset = EXPERIMENTS[task].presets()["small" if a.small else "full"]
+        out["tasks"].append(
+            run_task(task, preset, a.num_envs or None, a.updates or None, a.export, a.seed)
+        )
+        if a.json:
+            tmp = f"{a.json}.tmp{os.getpid()}"
+            with open(tmp, "w") as f:
+                json.dump(out, f, indent=2, default=str)
+            os.replace(tmp, a.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

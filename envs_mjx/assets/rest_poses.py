@@ -1,0 +1,176 @@
+"""Object rest poses for the ManipGen place skill (host side: trimesh + CPU MuJoCo).
+
+The thesis augments each object's dataset rest poses with 8 rotations about z and keeps
+those where the object stays at rest in simulation. Offline there is no dataset, so the
+candidates are the quasi-static stable poses of the collision geometry's convex hull
+(hull facets whose centre-of-mass projection falls inside them: a rigid body on a plane
+rests on its hull; trimesh's `compute_stable_poses` needs networkx, so `stable_faces`), each
+turned by `num_yaw` yaw angles; `check_rest_poses` drops a copy of the object in each
+pose 1 mm above a plane in CPU MuJoCo (same collision hulls as the MJX batch) and keeps
+those that moved less than `pos_tol` / `rot_tol` after `seconds`. Poses are object
+orientations (wxyz, object frame -> world) plus the height of the object frame origin
+(its centre of mass) above the table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+
+from envs_mjx.assets._geometry import mat_to_quat, quat_to_mat
+
+__all__ = [
+    "RestPoses",
+    "candidate_rest_poses",
+    "check_rest_poses",
+    "object_rest_poses",
+    "stable_faces",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class RestPoses:
+    """quat float64 [R, 4] wxyz; height float64 [R] m; stable_id int [R] (which stable
+    face before the yaw turn); yaw float64 [R] rad."""
+
+    quat: np.ndarray
+    height: np.ndarray
+    stable_id: np.ndarray
+    yaw: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.quat)
+
+    def take(self, idx) -> RestPoses:
+        return RestPoses(self.quat[idx], self.height[idx], self.stable_id[idx], self.yaw[idx])
+
+
+def _yaw_mat(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def stable_faces(points: np.ndarray, margin: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Stable resting directions of the convex hull of `points` [N, 3] (origin = COM).
+
+    A hull facet (coplanar hull triangles merged) is a stable rest when the COM's projection
+    onto its plane lies inside the facet by more than `margin` m. Returns (outward unit
+    normals [S, 3], COM heights [S] m), lowest COM first (the quasi-static favourite).
+    """
+    from scipy.spatial import ConvexHull, Delaunay
+
+    pts = np.asarray(points, float)
+    hull = ConvexHull(pts)
+    normals = hull.equations[:, :3]
+    key = np.round(normals, 4)
+    _, first = np.unique(key, axis=0, return_index=True)
+    out_n, out_h = [], []
+    for i in np.sort(first):
+        n = normals[i] / np.linalg.norm(normals[i])
+        h = float(np.max(pts @ n))
+        face = pts[np.abs(pts @ n - h) < 1e-6 + 1e-4 * h]
+        # 2D coordinates in the facet plane; COM projects to the origin of that plane.
+        u = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        xy = np.stack([face @ u, face @ v], -1)
+        if len(xy) < 3:
+            continue
+        try:
+            h2 = ConvexHull(xy)
+        except Exception:  # noqa: BLE001  (degenerate sliver facet)
+            continue
+        # Inside by `margin`: every edge's signed distance of the origin is <= -margin.
+        if (
+            np.all(h2.equations[:, 2] <= -margin)
+            and Delaunay(xy[h2.vertices]).find_simplex([0.0, 0.0]) >= 0
+        ):
+            out_n.append(n)
+            out_h.append(h)
+    order = np.argsort(out_h, kind="stable")
+    return np.array(out_n).reshape(-1, 3)[order], np.array(out_h)[order]
+
+
+def candidate_rest_poses(
+    hulls: Sequence[np.ndarray], max_stable: int = 4, num_yaw: int = 8
+) -> RestPoses:
+    """Up to `max_stable` stable faces (`stable_faces`, lowest COM first) of the hull of
+    `hulls` (vertex arrays, object frame, origin = COM) x `num_yaw` yaw turns
+    (k * 2 pi / num_yaw): the object orientations putting each face on the table."""
+    from envs_mjx.assets._geometry import rotation_between
+
+    pts = np.concatenate([np.asarray(h, float) for h in hulls])
+    normals, _ = stable_faces(pts)
+    quats, heights, sid, yaws = [], [], [], []
+    for j, n in enumerate(normals[:max_stable]):
+        r0 = rotation_between(n, np.array([0.0, 0.0, -1.0]))
+        for k in range(num_yaw):
+            a = 2 * np.pi * k / num_yaw
+            r = _yaw_mat(a) @ r0
+            quats.append(mat_to_quat(r))
+            heights.append(-float(np.min((pts @ r.T)[:, 2])))
+            sid.append(j)
+            yaws.append(a)
+    return RestPoses(
+        np.array(quats).reshape(-1, 4), np.array(heights), np.array(sid, int), np.array(yaws)
+    )
+
+
+def _drop_model(asset, hulls, timestep: float) -> mujoco.MjModel:
+    from envs_mjx.assets import multi
+
+    spec = mujoco.MjSpec()
+    spec.option.timestep = timestep
+    spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05])
+    body = spec.worldbody.add_body(name="obj")
+    multi._fill_body(spec, body, asset, hulls, "obj", contype=1, conaffinity=1)
+    return spec.compile()
+
+
+def check_rest_poses(
+    asset,
+    hulls: Sequence[np.ndarray],
+    poses: RestPoses,
+    seconds: float = 1.0,
+    pos_tol: float = 0.005,
+    rot_tol: float = 0.05,
+    timestep: float = 0.002,
+) -> np.ndarray:
+    """bool [R]: the object (mass/inertia of `asset`, collision = `hulls`) released 1 mm above
+    a plane in each pose moved less than `pos_tol` m and turned less than `rot_tol` rad
+    after `seconds` of CPU MuJoCo simulation."""
+    m = _drop_model(asset, hulls, timestep)
+    d = mujoco.MjData(m)
+    ok = np.zeros(len(poses), bool)
+    n = int(round(seconds / timestep))
+    for i in range(len(poses)):
+        mujoco.mj_resetData(m, d)
+        p0 = np.array([0.0, 0.0, poses.height[i] + 0.001])
+        d.qpos[:3], d.qpos[3:7] = p0, poses.quat[i]
+        mujoco.mj_step(m, d, nstep=n)
+        moved = np.linalg.norm(d.qpos[:3] - p0 + [0.0, 0.0, 0.001])
+        r_rel = quat_to_mat(d.qpos[3:7]) @ quat_to_mat(poses.quat[i]).T
+        ang = np.arccos(np.clip((np.trace(r_rel) - 1) / 2, -1.0, 1.0))
+        ok[i] = np.all(np.isfinite(d.qpos)) and moved < pos_tol and ang < rot_tol
+    return ok
+
+
+def object_rest_poses(
+    asset, hulls: Sequence[np.ndarray], max_stable: int = 4, num_yaw: int = 8, **check_kw
+) -> RestPoses:
+    """Candidate poses kept by `check_rest_poses`; the asset's own rest pose (identity at
+    `rest_height`) is the fallback when the check keeps nothing."""
+    cand = candidate_rest_poses(hulls, max_stable, num_yaw)
+    ok = check_rest_poses(asset, hulls, cand, **check_kw)
+    if ok.any():
+        return cand.take(ok)
+    pts = np.concatenate([np.asarray(h, float) for h in hulls])
+    return RestPoses(
+        np.array([[1.0, 0.0, 0.0, 0.0]]),
+        np.array([-float(pts[:, 2].min())]),
+        np.zeros(1, int),
+        np.zeros(1),
+    )

@@ -1,0 +1,598 @@
+"""ManipGen `grasp_handle`: grasp the handle of a door or drawer from a local start pose.
+
+Also home of `ArticulatedSkillEnv`, the scene and physics shared with `open`/`close`
+(`envs_mjx.skills.articulate`). Thesis ch.6 + appendix and ManipGen code facts
+(THESIS_NOTES.md, `franka_grasp_handle.py`):
+  * scene: Panda at the origin, a cuboid door (vertical hinge) or drawer (slide) with a
+    procedural handle (`envs_mjx.assets.articulated`) at distance U(0.65, 0.75) and bearing
+    U(-pi/2, pi/2) facing the robot, joint at U(0, 0.9) of its range; per-world size,
+    hinge side, damping and friction via `randomization_fn` (thesis table).
+  * start: TCP on the vertical half-sphere of radius 0.08 m (+0.05) in front of the handle
+    (away from the face), pointing at it, fingers open.
+  * action: delta pose * (0.05 m, 0.05 rad) into the task-space impedance controller, 1/60 s,
+    2 substeps, 120 steps with the gripper open; then the scripted phase closes the gripper
+    (40 steps) and pulls 3 cm along the handle's outward axis (40 steps).
+  * reward: ms(-1, key-point distance to the nearest pre-grasp) * exp(0.5 min(-g_x - 0.8, 0))
+    - 40 |dz_ee| - 100 |dq| / range (per step), +15 on success; g = gripper approach axis in
+    the handle frame; success = finger opening > 5 mm after the pull (the handle is held).
+Observation (float32 [73], world = robot-base frame): TCP pos (3), quat (4), linear+angular
+velocity (6), handle pos (3), quat (4), joint position (1), 16 handle key-points (48), raw
+terms |dq|/range, key-point distance, |dz_ee| (3), last-step flag (1) - ManipGen's layout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs_mjx.assets.articulated import (
+    ArticulatedConfig,
+    add_articulated,
+    articulated_ids,
+    make_handle,
+    make_randomization_fn,
+    sample_handle_grasps,
+    sample_placement,
+)
+from envs_mjx.core.config import ConfigError, field, validate
+from envs_mjx.core.env import Env, State
+from envs_mjx.registry import register
+from envs_mjx.robots.panda.controller import ImpedanceGains, delta_pose_target, impedance_torque
+from envs_mjx.robots.panda.kinematics import PandaKinematics, mat_to_quat
+from envs_mjx.robots.panda.model import FINGER_MAX
+from envs_mjx.skills import _tabletop as tt
+from envs_mjx.skills.pick import _home_q, _look_at, _pad_grasps, multi_scale
+
+REWARD_TERMS = ("grasp_keypoint", "gripper_direction", "ee_height_change", "joint_change")
+
+#: ManipGen's 5-dof gripper key-points (TCP frame, m): the centre and +-0.5 along the closing
+#: axis, so rotation about that axis is free (`gripper_keypoint_dof: 5`, scale 0.5).
+_GRIPPER_KEYPOINTS = np.array([[0.0, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, -0.5, 0.0]], np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class ArticulatedSkillConfig:
+    """Fields shared by grasp_handle, open and close (units: m, rad, s)."""
+
+    impl: str = field(
+        "jax",
+        doc="physics backend: MJX 'jax' (CPU/GPU) or MuJoCo Warp 'warp' (GPU)",
+        choices=("jax", "warp"),
+    )
+    robot_source: str = field(
+        "auto",
+        doc="Franka model source: auto|menagerie|gymnasium_robotics",
+        choices=("auto", "menagerie", "gymnasium_robotics"),
+    )
+    asset: ArticulatedConfig = field(
+        doc="door/drawer randomisation (thesis table)", default_factory=ArticulatedConfig
+    )
+    handle_family: str = field(
+        "bar", doc="procedural handle family: bar|u_pull|d_pull|t_bar|knob|edge"
+    )
+    handle_seed: int = field(0, doc="seed of the procedural handle", low=0)
+    handle_orientation: str = field(
+        "auto",
+        doc="handle long axis: auto (doors vertical, drawers horizontal)|vertical|horizontal",
+        choices=("auto", "vertical", "horizontal"),
+    )
+    num_grasps: int = field(64, doc="pre-grasp poses kept for the key-point reward", low=1)
+    grasp_candidates: int = field(
+        128, doc="antipodal handle grasp candidates sampled on the host", low=1
+    )
+    grasp_check: bool = field(
+        True, doc="keep only candidates whose scripted close+pull holds the handle"
+    )
+    episode_length: int = field(120, doc="policy steps per episode", low=1)
+    ctrl_dt: float = field(1.0 / 60.0, doc="control period (s)", low=1e-4)
+    n_substeps: int = field(2, doc="physics substeps per control step", low=1)
+    solver_iterations: int = field(5, doc="MuJoCo constraint-solver iterations", low=1)
+    ls_iterations: int = field(8, doc="MuJoCo line-search iterations", low=1)
+    max_contact_points: int = field(
+        32, doc="MJX: most-penetrating contacts kept per condim group (-1 = all)", low=-1
+    )
+    max_geom_pairs: int = field(
+        8, doc="MJX: nearest geom pairs tested per collision-function group (-1 = all)", low=-1
+    )
+    pos_action_scale: float = field(0.05, doc="metres per unit action (translation)", low=0.0)
+    rot_action_scale: float = field(0.05, doc="radians per unit action (rotation)", low=0.0)
+    kp: tuple[float, ...] = field(
+        (300.0, 300.0, 300.0, 50.0, 50.0, 50.0), doc="task-space stiffness [6]", low=0.0
+    )
+    kd: tuple[float, ...] = field(
+        (34.0, 34.0, 34.0, 1.4, 1.4, 1.4), doc="task-space damping [6]", low=0.0
+    )
+    close_steps: int = field(40, doc="scripted gripper-closing steps", low=0)
+    grasp_success_gap: float = field(
+        0.005, doc="finger opening (sum of both, m) that means the handle is held", low=0.0
+    )
+    direction_temp: float = field(0.5, doc="temperature of the gripper-direction factor", low=0.0)
+    direction_threshold: float = field(0.8, doc="-g_x above this earns the full direction factor")
+    randomize_asset: bool = field(
+        True, doc="per-world door/drawer size, hinge side, damping, friction (randomization_fn)"
+    )
+    naconmax: int = field(
+        0, doc="warp only: contact buffer over all worlds (0 = 48 per world x 8192)", low=0
+    )
+    njmax: int = field(0, doc="warp only: constraint rows per world (0 = auto)", low=0)
+
+    def __post_init__(self):
+        for name in ("kp", "kd"):
+            if len(getattr(self, name)) != 6:
+                raise ConfigError(f"{name}: expected 6 values, got {getattr(self, name)!r}")
+        from envs_mjx.assets.articulated import HANDLE_FAMILIES
+
+        if self.handle_family not in HANDLE_FAMILIES:
+            raise ConfigError(
+                f"handle_family: must be one of {list(HANDLE_FAMILIES)}, got {self.handle_family!r}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspHandleConfig(ArticulatedSkillConfig):
+    """The grasp_handle skill."""
+
+    init_radius: float = field(0.08, doc="start half-sphere radius around the handle (m)", low=0.0)
+    init_tolerance: float = field(0.05, doc="extra radial tolerance of the start pose (m)", low=0.0)
+    init_min_elevation: float = field(
+        0.6, doc="lowest start elevation above the face plane (rad)", low=0.0, high=1.5708
+    )
+    init_joint_ratio: float = field(
+        0.9, doc="initial joint position ~ U(0, this) x range", low=0.0, high=1.0
+    )
+    pull_steps: int = field(40, doc="scripted pulling steps after closing", low=1)
+    pull_distance: float = field(
+        0.03, doc="scripted pull along the handle's outward axis (m)", low=0.0
+    )
+    grasp_temp: float = field(-1.0, doc="temperature of the multi-scale key-point kernel", high=0.0)
+    reward_scales: tuple[float, ...] = field(
+        (1.0, 40.0, 100.0),
+        doc="scales of (key-point*direction product, ee height change, joint change)",
+    )
+    success_bonus: float = field(15.0, doc="reward added on success", low=0.0)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if len(self.reward_scales) != 3:
+            raise ConfigError(f"reward_scales: expected 3 values, got {self.reward_scales!r}")
+
+
+def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w) -> jax.Array:
+    """Mean 5-dof key-point distance (m) from the gripper to the nearest pre-grasp pose."""
+    kp = jnp.asarray(_GRIPPER_KEYPOINTS)
+    ee = tcp_pos + kp @ tcp_rot.T
+    gk = grasp_pos_w[:, None, :] + jnp.einsum("gij,kj->gki", grasp_rot_w, kp)
+    return jnp.min(jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1))
+
+
+def _direction_factor(neg_gx, temp, threshold) -> jax.Array:
+    """exp(temp * min(-g_x - threshold, 0)): 1 once the gripper points into the face."""
+    return jnp.exp(temp * jnp.minimum(neg_gx - threshold, 0.0))
+
+
+def _hash_file(tag: str, parts) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(
+            np.ascontiguousarray(p).tobytes() if isinstance(p, np.ndarray) else repr(p).encode()
+        )
+    root = os.environ.get("GENJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "genjax"))
+    return os.path.join(root, tag, h.hexdigest()[:32])
+
+
+def _save_npz_atomic(path: str, **arrays) -> None:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}.npz"
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+class ArticulatedSkillEnv(Env):
+    """Scene, physics and handle geometry shared by the articulated skills (one world)."""
+
+    def __init__(self, config: ArticulatedSkillConfig, handle=None, grasps=None):
+        self.config = cfg = validate(config)
+        acfg = cfg.asset
+        vertical = (
+            (acfg.kind == "door")
+            if cfg.handle_orientation == "auto"
+            else cfg.handle_orientation == "vertical"
+        )
+        self.handle = handle or make_handle(cfg.handle_family, cfg.handle_seed, vertical=vertical)
+        if grasps is None:
+            grasps = sample_handle_grasps(
+                self.handle, cfg.grasp_candidates, np.random.default_rng(cfg.handle_seed)
+            )
+        if len(grasps) == 0:
+            raise ValueError(f"handle_family: no antipodal grasp found on {self.handle.name!r}")
+
+        def add_target(spec):
+            add_articulated(spec, self.handle, acfg, contype=tt.OBJECT, conaffinity=0)
+
+        self.mj_model, self.scene = tt.build_tabletop(
+            add_target,
+            num_clutter=0,
+            clutter_radius=0.02,
+            clutter_half_length=0.04,
+            num_obstacles=0,
+            obstacle_half_size=(0.2, 0.01, 0.15),
+            timestep=cfg.ctrl_dt / cfg.n_substeps,
+            solver_iterations=cfg.solver_iterations,
+            ls_iterations=cfg.ls_iterations,
+            robot_source=cfg.robot_source,
+            max_contact_points=cfg.max_contact_points,
+            max_geom_pairs=cfg.max_geom_pairs,
+        )
+        m = self.mj_model
+        self.ids = articulated_ids(m)
+        self.kin = PandaKinematics.from_model(m)
+        self.gains = ImpedanceGains(kp=tuple(cfg.kp), kd=tuple(cfg.kd))
+        self._finger_qadr = np.array(
+            [m.jnt_qposadr[m.joint(n).id] for n in ("finger_joint1", "finger_joint2")]
+        )
+        self._keypoints = jnp.asarray(np.asarray(self.handle.keypoints, np.float32))
+        self._grip_centre = jnp.asarray(self.handle.grip_centre, jnp.float32)
+        self.q_home = jnp.asarray(_home_q(self.kin), jnp.float32)
+        self.mjx_model = mjx.put_model(m, impl=cfg.impl)
+        self._data_kwargs = {}
+        if cfg.impl == "warp":
+            self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)
+        self._data0 = None if cfg.impl == "warp" else mjx.make_data(m, impl=cfg.impl)
+        if cfg.grasp_check:
+            keep = self._cached_grasp_check(np.asarray(grasps.pos), np.asarray(grasps.rot))
+            grasps = grasps.take(keep)
+            if len(grasps) == 0:
+                raise ValueError(
+                    f"handle_family: no pre-grasp of {self.handle.name!r} survived the "
+                    "scripted grasp check (try another handle_seed)"
+                )
+        self.grasps = grasps
+        g_pos, g_rot = _pad_grasps(np.asarray(grasps.pos), np.asarray(grasps.rot), cfg.num_grasps)
+        self._grasp_pos = jnp.asarray(g_pos, jnp.float32)
+        self._grasp_rot = jnp.asarray(g_rot, jnp.float32)
+
+    # ---------------------------------------------------------------- public bits
+    def randomization_fn(self):
+        """Per-world `(mjx_model, keys) -> (batched model, in_axes)` (door/drawer size,
+        hinge side, damping, friction, range); None when `randomize_asset` is off."""
+        if not self.config.randomize_asset:
+            return None
+        return make_randomization_fn(self.mj_model, self.config.asset)
+
+    @property
+    def action_size(self) -> int:
+        return 6
+
+    @property
+    def episode_length(self) -> int:
+        return self.config.episode_length
+
+    # ---------------------------------------------------------------- helpers
+    def _make_data(self):
+        if self._data0 is not None:
+            return self._data0
+        return mjx.make_data(self.mjx_model, impl=self.config.impl, **self._data_kwargs)
+
+    def _tcp(self, data):
+        q = data.qpos[self.kin.qpos_adr]
+        qd = data.qvel[self.kin.dof_adr]
+        p, r, jac = self.kin.jacobian(q)
+        return p, r, jac, jac @ qd
+
+    def _physics(self, data, target_pos, target_rot, finger_target):
+        """One control step: n_substeps of impedance torque + mjx.step."""
+        kin = self.kin
+
+        def sub(d, _):
+            q, qd = d.qpos[kin.qpos_adr], d.qvel[kin.dof_adr]
+            tau = impedance_torque(
+                kin,
+                q,
+                qd,
+                d.qfrc_bias[kin.dof_adr],
+                target_pos,
+                target_rot,
+                self.q_home,
+                self.gains,
+            )
+            ctrl = jnp.concatenate([tau, jnp.reshape(finger_target, (1,))])
+            return mjx.step(self.mjx_model, d.replace(ctrl=ctrl)), None
+
+        data, _ = jax.lax.scan(sub, data, (), self.config.n_substeps)
+        return data
+
+    def _joint(self, data) -> jax.Array:
+        return data.qpos[self.ids.qadr]
+
+    def _joint_range(self) -> jax.Array:
+        """[2] of this world's model (traced under a randomised VmapWrapper)."""
+        return self.mjx_model.jnt_range[self.ids.joint]
+
+    def _handle_pose(self, data):
+        b = self.ids.handle_body
+        return data.xpos[b], data.xmat[b].reshape(3, 3)
+
+    def _grasps_world(self, h_pos, h_rot):
+        return h_pos + self._grasp_pos @ h_rot.T, jnp.einsum("ij,gjk->gik", h_rot, self._grasp_rot)
+
+    def _finger_gap(self, data) -> jax.Array:
+        return jnp.sum(data.qpos[self._finger_qadr])
+
+    def _placed(self, root_pos, root_quat, q0):
+        """Data with the asset placed (mocap root pose, joint q0) after kinematics, and the
+        handle's world pose: what start poses are expressed against."""
+        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32).at[self.ids.qadr].set(q0)
+        qpos = qpos.at[self.kin.qpos_adr].set(self.q_home)
+        data = self._make_data()
+        data = data.replace(
+            qpos=qpos,
+            qvel=jnp.zeros_like(data.qvel),
+            ctrl=jnp.zeros_like(data.ctrl),
+            mocap_pos=data.mocap_pos.at[self.ids.mocap].set(root_pos),
+            mocap_quat=data.mocap_quat.at[self.ids.mocap].set(root_quat),
+        )
+        data = mjx.kinematics(self.mjx_model, data)
+        return data, self._handle_pose(data)
+
+    def _arm_at(self, data, tcp_pos, tcp_rot, fingers, q_seed=None, ik_iters: int = 60):
+        """`data` with the arm at IK(tcp pose), fingers at `fingers` [2], after forward."""
+        seed = self.q_home if q_seed is None else q_seed
+        q_arm, ik_err = self.kin.ik(seed, tcp_pos, tcp_rot, iters=ik_iters)
+        qpos = data.qpos.at[self.kin.qpos_adr].set(q_arm).at[self._finger_qadr].set(fingers)
+        data = mjx.forward(self.mjx_model, data.replace(qpos=qpos))
+        return data, ik_err
+
+    def sample_start_placement(self, key):
+        """(root pos, root quat) of one episode for this world's panel height."""
+        half_h = self.mjx_model.geom_size[self.ids.panel_geom, 2]
+        pos, quat, *_ = sample_placement(key, self.config.asset, half_h)
+        return pos, quat
+
+    # ---------------------------------------------------------------- grasp data
+    def _cached_grasp_check(self, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """`scripted_grasp_success` over candidates (handle frame), memoised on disk."""
+        cfg = self.config
+        path = (
+            _hash_file(
+                "handle_grasp_checks",
+                [
+                    np.asarray(pos, np.float32),
+                    np.asarray(rot, np.float32),
+                    self.handle.name,
+                    self.handle.family,
+                    [
+                        (
+                            p.type,
+                            np.round(p.size, 6).tolist(),
+                            np.round(p.pos, 6).tolist(),
+                            np.round(p.quat, 6).tolist(),
+                        )
+                        for p in self.handle.parts
+                    ],
+                    self.scene.source.name,
+                    cfg.asset,
+                    cfg.ctrl_dt,
+                    cfg.n_substeps,
+                    cfg.close_steps,
+                    getattr(cfg, "pull_steps", 40),
+                    getattr(cfg, "pull_distance", 0.03),
+                    cfg.grasp_success_gap,
+                    cfg.kp,
+                    cfg.kd,
+                    cfg.solver_iterations,
+                    cfg.ls_iterations,
+                    cfg.max_contact_points,
+                    cfg.max_geom_pairs,
+                    cfg.impl,
+                    mujoco.__version__,
+                    1,
+                ],
+            )
+            + ".npy"
+        )
+        if os.path.exists(path):
+            ok = np.load(path, allow_pickle=False)
+            if ok.shape == (len(pos),):
+                return ok
+        check = jax.jit(jax.vmap(self.scripted_grasp_success))
+        ok = np.asarray(check(jnp.asarray(pos, jnp.float32), jnp.asarray(rot, jnp.float32))).astype(
+            bool
+        )
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = f"{path}.tmp{os.getpid()}.npy"
+        np.save(tmp, ok)
+        os.replace(tmp, path)
+        return ok
+
+    def _scripted_close_pull(self, data, pull_steps: int, pull_distance: float, h_rot0):
+        """Close the gripper holding the TCP pose, then pull along the handle's +x."""
+        p0, r0, _, _ = self._tcp(data)
+        n_close = self.config.close_steps
+        out = h_rot0[:, 0]
+
+        def scripted(d, i):
+            frac = jnp.clip((i - n_close + 1.0) / pull_steps, 0.0, 1.0)
+            return self._physics(d, p0 + out * pull_distance * frac, r0, 0.0), None
+
+        steps = jnp.arange(n_close + pull_steps, dtype=jnp.float32)
+        data, _ = jax.lax.scan(scripted, data, steps)
+        return data
+
+    def scripted_grasp_success(self, grasp_pos: jax.Array, grasp_rot: jax.Array) -> jax.Array:
+        """Does closing at this pre-grasp (handle frame, [3] and [3,3]) and pulling 3 cm hold
+        the handle? Nominal asset straight ahead at 0.70 m, handle 0.40 m high, closed.
+        Unbatched; `vmap` it over candidates. Returns bool []."""
+        root_pos = jnp.array([0.70, 0.0, 0.40])
+        root_quat = jnp.array([0.0, 0.0, 0.0, 1.0])
+        data, (hp, hr) = self._placed(root_pos, root_quat, 0.0)
+        data, ik_err = self._arm_at(
+            data, hp + hr @ grasp_pos, hr @ grasp_rot, jnp.full((2,), FINGER_MAX)
+        )
+        data = self._scripted_close_pull(
+            data,
+            getattr(self.config, "pull_steps", 40),
+            getattr(self.config, "pull_distance", 0.03),
+            hr,
+        )
+        finite = jnp.all(jnp.isfinite(data.qpos))
+        return (self._finger_gap(data) > self.config.grasp_success_gap) & (ik_err < 0.01) & finite
+
+    def _obs_common(self, data, tcp):
+        p, r, _, vel = tcp
+        hp, hr = self._handle_pose(data)
+        kp = hp + self._keypoints @ hr.T
+        return [
+            p,
+            mat_to_quat(r),
+            vel,
+            hp,
+            mat_to_quat(hr),
+            jnp.reshape(self._joint(data), (1,)),
+            kp.reshape(-1),
+        ]
+
+    @staticmethod
+    def _guard(data, obs, reward, metrics):
+        """Diverged worlds: zero their numbers, flag them (see pick)."""
+        diverged = ~(
+            jnp.all(jnp.isfinite(data.qpos))
+            & jnp.all(jnp.isfinite(data.qvel))
+            & jnp.all(jnp.isfinite(obs))
+            & jnp.isfinite(reward)
+        )
+        obs = jnp.where(jnp.isfinite(obs), obs, 0.0)
+        reward = jnp.where(diverged, 0.0, reward)
+        metrics = {k: jnp.where(diverged | ~jnp.isfinite(v), 0.0, v) for k, v in metrics.items()}
+        metrics["diverged"] = diverged.astype(jnp.float32)
+        return obs, reward, metrics, diverged
+
+
+class GraspHandleEnv(ArticulatedSkillEnv):
+    """The ManipGen grasp_handle skill on one world (see module docstring)."""
+
+    has_terminal_phase = True
+
+    def __init__(self, config: GraspHandleConfig = GraspHandleConfig(), handle=None, grasps=None):
+        super().__init__(config, handle, grasps)
+
+    def reset(self, key: jax.Array) -> State:
+        cfg = self.config
+        k = jax.random.split(key, 7)
+        root_pos, root_quat = self.sample_start_placement(k[1])
+        lo, hi = self._joint_range()[0], self._joint_range()[1]
+        q0 = lo + (hi - lo) * jax.random.uniform(k[2], (), maxval=cfg.init_joint_ratio)
+        # Vertical half-sphere in front of the handle (handle frame: +x out of the face).
+        el = jax.random.uniform(k[3], (), minval=cfg.init_min_elevation, maxval=jnp.pi / 2)
+        az = jax.random.uniform(k[4], (), minval=-jnp.pi, maxval=jnp.pi)
+        rad = cfg.init_radius + jax.random.uniform(k[5], (), maxval=cfg.init_tolerance)
+        u = jnp.stack([jnp.sin(el), jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az)])
+        roll = jax.random.uniform(k[6], (), minval=-jnp.pi, maxval=jnp.pi)
+        return self.compose(k[0], root_pos, root_quat, q0, u * rad, roll)
+
+    def compose(self, rng, root_pos, root_quat, q0, offset_h, roll) -> State:
+        """Initial state: asset root pose (world), joint `q0`, TCP at handle grip centre +
+        `offset_h` ([3], handle frame, m) pointing at the grip centre with `roll` (rad)."""
+        data, (hp, hr) = self._placed(root_pos, root_quat, q0)
+        centre = hp + hr @ self._grip_centre
+        tcp_pos = centre + hr @ offset_h
+        tcp_rot = _look_at(centre - tcp_pos, roll)
+        data, ik_err = self._arm_at(data, tcp_pos, tcp_rot, jnp.full((2,), FINGER_MAX))
+        tcp = self._tcp(data)
+        q = self._joint(data)
+        info = {
+            "rng": rng,
+            "t": jnp.zeros((), jnp.int32),
+            "q_init": q,
+            "prev_q": q,
+            "prev_z": tcp[0][2],
+            "terminal_pending": jnp.zeros((), bool),
+            "truncation": jnp.zeros(()),
+            "ik_error": ik_err,
+        }
+        terms = {k: jnp.zeros(()) for k in REWARD_TERMS}
+        metrics = {
+            **{f"reward/{k}": v for k, v in terms.items()},
+            "success": jnp.zeros(()),
+            "diverged": jnp.zeros(()),
+        }
+        obs = self._obs(data, terms, jnp.zeros(()), tcp)
+        return State(
+            data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics=metrics, info=info
+        )
+
+    def _reward_terms(self, data, info, tcp_pos, tcp_rot):
+        hp, hr = self._handle_pose(data)
+        gp, gr = self._grasps_world(hp, hr)
+        span = jnp.maximum(self._joint_range()[1] - self._joint_range()[0], 1e-6)
+        return {
+            "grasp_keypoint": _reward_grasp_keypoint(tcp_pos, tcp_rot, gp, gr),
+            "gripper_direction": -(hr.T @ tcp_rot[:, 2])[0],
+            "ee_height_change": jnp.abs(tcp_pos[2] - info["prev_z"]),
+            "joint_change": jnp.abs(self._joint(data) - info["prev_q"]) / span,
+        }
+
+    def _reward(self, terms):
+        cfg = self.config
+        s = cfg.reward_scales
+        dense = (
+            s[0]
+            * multi_scale(cfg.grasp_temp, terms["grasp_keypoint"])
+            * _direction_factor(
+                terms["gripper_direction"], cfg.direction_temp, cfg.direction_threshold
+            )
+        )
+        return dense - s[1] * terms["ee_height_change"] - s[2] * terms["joint_change"]
+
+    def _obs(self, data, terms, last, tcp):
+        parts = self._obs_common(data, tcp)
+        parts += [
+            jnp.stack([terms["joint_change"], terms["grasp_keypoint"], terms["ee_height_change"]]),
+            jnp.reshape(last, (1,)),
+        ]
+        return jnp.concatenate([jnp.ravel(x) for x in parts]).astype(jnp.float32)
+
+    def policy_step(self, state: State, action: jax.Array) -> State:
+        cfg = self.config
+        p, r, _, _ = self._tcp(state.data)
+        tp, tr = delta_pose_target(p, r, action, cfg.pos_action_scale, cfg.rot_action_scale)
+        data = self._physics(state.data, tp, tr, FINGER_MAX)
+        tcp = self._tcp(data)
+        terms = self._reward_terms(data, state.info, tcp[0], tcp[1])
+        reward = self._reward(terms)
+        t = state.info["t"] + 1
+        last = t >= cfg.episode_length
+        info = {**state.info, "t": t, "prev_q": self._joint(data), "prev_z": tcp[0][2]}
+        metrics = {**{f"reward/{k}": v for k, v in terms.items()}, "success": jnp.zeros(())}
+        obs = self._obs(data, terms, last.astype(jnp.float32), tcp)
+        obs, reward, metrics, diverged = self._guard(data, obs, reward, metrics)
+        info = {**info, "terminal_pending": last & ~diverged}
+        done = (last | diverged).astype(jnp.float32)
+        return state.replace(
+            data=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info
+        )
+
+    def terminal_phase(self, state: State) -> State:
+        """Scripted close then 3 cm pull along the handle's outward axis; success bonus."""
+        cfg = self.config
+        _, hr = self._handle_pose(state.data)
+        data = self._scripted_close_pull(state.data, cfg.pull_steps, cfg.pull_distance, hr)
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        success = ((self._finger_gap(data) > cfg.grasp_success_gap) & finite).astype(jnp.float32)
+        reward = state.reward + cfg.success_bonus * success
+        metrics = {
+            **state.metrics,
+            "success": success,
+            "diverged": jnp.maximum(state.metrics["diverged"], 1.0 - finite.astype(jnp.float32)),
+        }
+        info = {**state.info, "terminal_pending": jnp.zeros((), bool)}
+        return state.replace(data=data, reward=reward, metrics=metrics, info=info)
+
+
+register("grasp_handle", GraspHandleEnv, GraspHandleConfig)

@@ -1,0 +1,558 @@
+"""ManipGen `place`: set a grasped object down near where it was picked, at rest, and let go.
+
+Thesis ch.6 + appendix (THESIS_NOTES.md):
+  * start: grasped states made by executing pick's scripted grasp (a pre-grasp that passed
+    the grasp check, scripted close) and moving the held object to a TCP pose sampled in a
+    cuboid of side 0.2 m around the picking pose (here its upper half plus 2 cm clearance,
+    so nothing starts in contact with the table). They are generated once at construction in
+    one jitted batch, kept only if the object is still held, cached on disk and sampled by
+    `reset`; clutter and walls are then placed around the target, away from the hand.
+  * action/control as pick; the gripper is held closed during the episode (120 steps);
+    then the scripted release opens the gripper (20 steps) and retracts 0.1 m back along
+    the approach axis (30 steps).
+  * reward: exp(-15 d(object key-points, nearest rest-pose key-points at the target)) *
+    exp(-3 d(gripper key-points, in-hand grasp key-points)) - 5 dir_change; +15 on
+    success; success = after the release the object lies within 4 cm (xy) of the target in
+    one of its rest poses (any yaw), i.e. it is on the table, at rest, and let go.
+Rest poses come from `envs_mjx.assets.rest_poses` (stable faces x 8 yaws, kept if they stay
+at rest in simulation). Works with the multi-object batch (`num_objects > 0`): every table
+(rest poses, key-points, grasps, start states) is indexed by the world's object id.
+Observation (float32 [obs_dim]): TCP pos (3), TCP quat (4), TCP linear+angular velocity (6),
+object pos (3), object quat (4), 16 object key-points (48), target object position (3),
+finger joints (2), clutter xy relative to the target (2 per clutter), obstacle centre xyz +
+yaw (cos, sin) relative to the target (5 per obstacle, zero when absent), raw reward terms
+(3), last-step flag (1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs_mjx.core.config import ConfigError, field
+from envs_mjx.core.env import State
+from envs_mjx.registry import register
+from envs_mjx.robots.panda.controller import delta_pose_target
+from envs_mjx.robots.panda.kinematics import mat_to_quat, quat_to_mat
+from envs_mjx.skills import _tabletop as tt
+from envs_mjx.skills.pick import _GRIPPER_KEYPOINTS, PickConfig, PickEnv, _yaw_quat
+
+REWARD_TERMS = ("rest_keypoint", "grasp_offset", "dir_change")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlaceConfig(PickConfig):
+    """Configuration of the place skill (units: m, rad, s). Inherits pick's scene, control
+    and scripted-grasp fields (they make the start states); place's own fields follow."""
+
+    reward_scales: tuple[float, ...] = field(
+        (1.0, 5.0), doc="scales of (rest-keypoint * grasp product, dir_change)"
+    )
+    success_bonus: float = field(15.0, doc="reward added on success", low=0.0)
+    obstacle_dist: tuple[float, ...] = field(
+        (0.12, 0.25), doc="obstacle distance from the target (m)"
+    )
+    rest_weight: float = field(
+        15.0, doc="exp(-w d) temperature of the rest-pose key-point term (1/m)", low=0.0
+    )
+    grasp_weight: float = field(
+        3.0, doc="exp(-w d) temperature of the in-hand grasp key-point term (1/m)", low=0.0
+    )
+    num_start_states: int = field(256, doc="grasped start states generated at construction", low=1)
+    start_rounds: int = field(
+        8, doc="batches of 2 x num_start_states pick attempts before giving up", low=1
+    )
+    start_cube: float = field(
+        0.2, doc="side of the start cuboid around the picking pose (m)", low=0.0
+    )
+    start_lift: float = field(0.02, doc="lowest start height above the picking pose (m)", low=0.0)
+    hand_clearance: float = field(
+        0.15, doc="clutter/walls keep this xy distance from the start TCP (m)", low=0.0
+    )
+    release_steps: int = field(20, doc="scripted gripper-opening steps after the episode", low=1)
+    retract_steps: int = field(30, doc="scripted retract steps after opening", low=1)
+    retract_distance: float = field(
+        0.1, doc="retract distance back along the approach axis (m)", low=0.0
+    )
+    success_xy: float = field(
+        0.04, doc="success: object xy within this distance of the target (m)", low=0.0
+    )
+    rest_height_tol: float = field(
+        0.01, doc="success: COM height within this of a rest pose's (m)", low=0.0
+    )
+    rest_angle_tol: float = field(
+        0.2, doc="success: down axis within this angle of a rest pose's (rad)", low=0.0
+    )
+    rest_max_stable: int = field(4, doc="stable faces per object before the yaw turns", low=1)
+    rest_num_yaw: int = field(8, doc="yaw turns per stable face", low=1)
+    rest_check_seconds: float = field(
+        0.5, doc="simulated time a rest pose must stay at rest (s)", low=0.0
+    )
+
+    def __post_init__(self):
+        for name in ("object_x", "object_y", "obstacle_dist", "object_size_range"):
+            v = getattr(self, name)
+            if len(v) != 2 or v[0] > v[1]:
+                raise ConfigError(f"{name}: expected (low, high) with low <= high, got {v!r}")
+        for name in ("kp", "kd"):
+            if len(getattr(self, name)) != 6:
+                raise ConfigError(f"{name}: expected 6 values, got {getattr(self, name)!r}")
+        if len(self.reward_scales) != 2:
+            raise ConfigError(f"reward_scales: expected 2 values, got {self.reward_scales!r}")
+
+
+def _reward_rest_keypoint(kp_obj, kp_rest) -> jax.Array:
+    """Mean key-point distance (m) from the object [K, 3] to the nearest rest pose [R, K, 3]."""
+    return jnp.min(jnp.mean(jnp.linalg.norm(kp_rest - kp_obj[None], axis=-1), axis=-1))
+
+
+def _reward_grasp_offset(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w) -> jax.Array:
+    """Mean gripper key-point distance (m) between the TCP and the in-hand grasp pose."""
+    kp = jnp.asarray(_GRIPPER_KEYPOINTS)
+    return jnp.mean(
+        jnp.linalg.norm((tcp_pos + kp @ tcp_rot.T) - (grasp_pos_w + kp @ grasp_rot_w.T), axis=-1)
+    )
+
+
+class PlaceEnv(PickEnv):
+    """The ManipGen place skill on one world (see module docstring)."""
+
+    def __init__(self, config: PlaceConfig = PlaceConfig(), asset=None, grasps=None):
+        super().__init__(config, asset=asset, grasps=grasps)
+        self._init_rest_poses()
+        self._init_start_states()
+
+    # ------------------------------------------------------------ construction
+    def _hulls(self, i: int):
+        from envs_mjx.assets import multi
+
+        if self.objects is not None:
+            return self.objects.hulls[i], self.objects.assets[i]
+        return multi.slot_hulls(self.asset, len(self.asset.parts), 64), self.asset
+
+    def _init_rest_poses(self):
+        from envs_mjx.assets import rest_poses
+
+        cfg = self.config
+        n = 1 if self.objects is None else len(self.objects)
+        poses = []
+        for i in range(n):
+            hulls, asset = self._hulls(i)
+            poses.append(
+                rest_poses.object_rest_poses(
+                    asset,
+                    hulls,
+                    cfg.rest_max_stable,
+                    cfg.rest_num_yaw,
+                    seconds=cfg.rest_check_seconds,
+                )
+            )
+        self.rest_poses = poses
+        r = max(len(p) for p in poses)
+        idx = [np.arange(r) % len(p) for p in poses]  # pad by repeating poses
+        quat = np.stack([p.quat[j] for p, j in zip(poses, idx, strict=True)])
+        height = np.stack([p.height[j] for p, j in zip(poses, idx, strict=True)])
+        down = np.einsum(
+            "nrji,j->nri", np.stack([[_quat_np(q) for q in qs] for qs in quat]), [0.0, 0.0, -1.0]
+        )
+        self._rest_quat = jnp.asarray(quat, jnp.float32)  # [N, R, 4]
+        self._rest_z = jnp.asarray(height, jnp.float32)  # [N, R]
+        self._rest_down = jnp.asarray(down, jnp.float32)  # [N, R, 3] object frame
+        if self.objects is None:
+            self._rest_quat, self._rest_z, self._rest_down = (
+                self._rest_quat[0],
+                self._rest_z[0],
+                self._rest_down[0],
+            )
+
+    def _start_key(self) -> str:
+        cfg = self.config
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(np.asarray(self._grasp_pos), np.float32).tobytes())
+        h.update(np.ascontiguousarray(np.asarray(self._grasp_rot), np.float32).tobytes())
+        h.update(np.ascontiguousarray(np.asarray(self._keypoints), np.float32).tobytes())
+        h.update(
+            repr(
+                (
+                    self.mj_model.nq,
+                    self.mj_model.ngeom,
+                    self.scene.source.name,
+                    dataclasses.astuple(cfg),
+                    None if self.objects is None else self.objects.names,
+                    mujoco.__version__,
+                    1,
+                )
+            ).encode()
+        )
+        return h.hexdigest()[:32]
+
+    def _init_start_states(self):
+        cfg = self.config
+        root = os.environ.get(
+            "GENJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "genjax")
+        )
+        path = os.path.join(root, "place_starts", self._start_key() + ".npz")
+        names = ("qpos", "qvel", "target_pos", "target_quat", "grasp_pos", "grasp_rot", "oid")
+        out = None
+        if os.path.exists(path):
+            with np.load(path, allow_pickle=False) as z:
+                out = {k: z[k] for k in names}
+            if len(out["qpos"]) != cfg.num_start_states:
+                out = None
+        if out is None:
+            gen = jax.jit(jax.vmap(self.grasped_start))
+            got = {k: [] for k in names}
+            total = 0
+            for r in range(cfg.start_rounds):
+                keys = jax.random.split(
+                    jax.random.PRNGKey(cfg.object_seed * 1000 + r), 2 * cfg.num_start_states
+                )
+                res = jax.device_get(gen(keys))
+                ok = np.asarray(res["ok"])
+                for k in names:
+                    got[k].append(np.asarray(res[k])[ok])
+                total += int(ok.sum())
+                if total >= cfg.num_start_states:
+                    break
+            if total == 0:
+                raise ValueError(
+                    "num_start_states: no scripted pick held the object; check the grasps "
+                    "(grasp_check) or the object size"
+                )
+            idx = np.arange(cfg.num_start_states) % total  # too few: repeat (logged in the count)
+            out = {k: np.concatenate(v)[idx] for k, v in got.items()}
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            tmp = f"{path}.tmp{os.getpid()}.npz"
+            np.savez(tmp, **out)
+            os.replace(tmp, path)
+        self.start_states = {k: jnp.asarray(v) for k, v in out.items()}
+
+    def grasped_start(self, key: jax.Array) -> dict:
+        """One pick attempt (unbatched; vmapped at construction): object at a random table
+        pose, TCP at a random kept pre-grasp, scripted close (close_steps), then a linear move
+        (lift_steps) to an offset in the start cuboid. Returns qpos, qvel, the picking pose of
+        the object (target_pos/quat), the in-hand grasp (TCP in the object frame), object id and
+        `ok` (IK reached, fingers not shut, object moved with the hand within 2 cm)."""
+        cfg = self.config
+        k = jax.random.split(key, 8)
+        oid = None
+        if self.objects is not None:
+            oid = jax.random.choice(
+                k[0], len(self.objects), p=jnp.asarray(self.has_grasps / self.has_grasps.sum())
+            )
+        ox = jax.random.uniform(k[1], (), minval=cfg.object_x[0], maxval=cfg.object_x[1])
+        oy = jax.random.uniform(k[2], (), minval=cfg.object_y[0], maxval=cfg.object_y[1])
+        obj_pos = jnp.array([ox, oy, self._row(self._rest_height, oid) + 0.001])
+        obj_quat = _yaw_quat(jax.random.uniform(k[3], (), minval=-jnp.pi, maxval=jnp.pi))
+        gp, gr = self._grasps_world(obj_pos, obj_quat, oid)
+        gi = jax.random.randint(k[4], (), 0, cfg.num_grasps)
+        g_pos, g_rot = gp[gi], gr[gi]
+        n_c, n_o = cfg.num_clutter, cfg.num_obstacles
+        far = jnp.stack([jnp.full((n_c,), tt.PARK_X), 1.0 + 0.2 * jnp.arange(n_c)], -1)
+        state = self.compose(
+            k[5],
+            obj_pos,
+            obj_quat,
+            g_pos,
+            g_rot,
+            far,
+            jnp.zeros((n_c,)),
+            jnp.zeros((n_o, 2)),
+            jnp.zeros((n_o,)),
+            jnp.zeros((n_o,), bool),
+            object_id=oid,
+        )
+        half = cfg.start_cube / 2
+        offset = jax.random.uniform(
+            k[6],
+            (3,),
+            minval=jnp.array([-half, -half, cfg.start_lift]),
+            maxval=jnp.array([half, half, cfg.start_lift + half]),
+        )
+        n_close = cfg.close_steps
+
+        def scripted(d, i):
+            frac = jnp.clip((i - n_close + 1.0) / cfg.lift_steps, 0.0, 1.0)
+            return self._physics(d, g_pos + offset * frac, g_rot, 0.0), None
+
+        data, _ = jax.lax.scan(
+            scripted, state.data, jnp.arange(n_close + cfg.lift_steps, dtype=jnp.float32)
+        )
+        p_end, q_end = self._object_pose(data.qpos)
+        tcp_p, tcp_r, _, _ = self._tcp(data)
+        r_obj = quat_to_mat(q_end)
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        held = jnp.linalg.norm(p_end - (obj_pos + offset)) < 0.02
+        ok = (
+            (state.info["ik_error"] < 0.01)
+            & held
+            & (jnp.sum(data.qpos[self._finger_qadr]) > 0.002)
+            & finite
+        )
+        return {
+            "qpos": data.qpos,
+            "qvel": data.qvel,
+            "target_pos": obj_pos,
+            "target_quat": obj_quat,
+            "grasp_pos": r_obj.T @ (tcp_p - p_end),
+            "grasp_rot": r_obj.T @ tcp_r,
+            "oid": jnp.zeros((), jnp.int32) if oid is None else oid.astype(jnp.int32),
+            "ok": ok,
+        }
+
+    # ------------------------------------------------------------ reset
+    def reset(self, key: jax.Array) -> State:
+        cfg = self.config
+        keys = jax.random.split(key, 4)
+        st = self.start_states
+        i = jax.random.randint(keys[1], (), 0, cfg.num_start_states)
+        row = {k: v[i] for k, v in st.items()}
+        oid = row["oid"] if self.objects is not None else None
+        target = row["target_pos"]
+        qpos = row["qpos"]
+        tcp_xy = self.kin.fk(qpos[self.kin.qpos_adr])[0][:2]
+        radius = self._row(self._obj_radius, oid)
+
+        # Clutter: lying capsules around the target, outside its footprint; those within
+        # hand_clearance of the start TCP are parked (nothing starts in contact).
+        n_c = cfg.num_clutter
+        ck = jax.random.split(keys[2], 3)
+        r_min = radius + cfg.clutter_half_length + cfg.clutter_radius + 0.02
+        cr = jax.random.uniform(
+            ck[0], (n_c,), minval=r_min, maxval=jnp.maximum(cfg.clutter_max_dist, r_min + 1e-3)
+        )
+        ca = jax.random.uniform(ck[1], (n_c,), minval=-jnp.pi, maxval=jnp.pi)
+        cyaw = jax.random.uniform(ck[2], (n_c,), minval=-jnp.pi, maxval=jnp.pi)
+        cxy = target[:2] + cr[:, None] * jnp.stack([jnp.cos(ca), jnp.sin(ca)], -1)
+        near = jnp.linalg.norm(cxy - tcp_xy, axis=-1) < cfg.hand_clearance
+        park = jnp.stack([jnp.full((n_c,), tt.PARK_X), 1.0 + 0.2 * jnp.arange(n_c)], -1)
+        cxy = jnp.where(near[:, None], park, cxy)
+        for j in range(n_c):
+            a = int(self._clutter_qadr[j])
+            qpos = qpos.at[a : a + 3].set(
+                jnp.array([cxy[j, 0], cxy[j, 1], cfg.clutter_radius + 0.001])
+            )
+            qpos = qpos.at[a + 3 : a + 7].set(_yaw_quat(cyaw[j]))
+
+        data = self._make_data()
+        data = data.replace(qpos=qpos, qvel=row["qvel"], ctrl=jnp.zeros_like(data.ctrl))
+        if self.objects is not None:
+            data = data.replace(userdata=data.userdata.at[0].set(oid.astype(data.userdata.dtype)))
+        n_o = cfg.num_obstacles
+        obstacle = jnp.zeros((max(n_o, 1), 5))
+        if n_o:
+            ok = jax.random.split(keys[3], 4)
+            present = jax.random.bernoulli(ok[0], cfg.obstacle_prob, (n_o,))
+            od = jax.random.uniform(
+                ok[1], (n_o,), minval=cfg.obstacle_dist[0], maxval=cfg.obstacle_dist[1]
+            )
+            base = jax.random.uniform(ok[2], (), minval=-jnp.pi, maxval=jnp.pi)
+            oa = (
+                base
+                + jnp.arange(n_o) * (2 * jnp.pi / n_o)
+                + jax.random.uniform(ok[3], (n_o,), minval=-0.5, maxval=0.5)
+            )
+            oxy = target[:2] + (od + radius)[:, None] * jnp.stack([jnp.cos(oa), jnp.sin(oa)], -1)
+            present = present & (jnp.linalg.norm(oxy - tcp_xy, axis=-1) > cfg.hand_clearance + 0.2)
+            oyaw = oa + jnp.pi / 2
+            park_o = jnp.stack([jnp.full((n_o,), tt.PARK_X), -1.0 - 0.6 * jnp.arange(n_o)], -1)
+            opos = jnp.concatenate(
+                [jnp.where(present[:, None], oxy, park_o), jnp.full((n_o, 1), 0.15)], -1
+            )
+            data = data.replace(
+                mocap_pos=data.mocap_pos.at[self._obstacle_mocap].set(opos),
+                mocap_quat=data.mocap_quat.at[self._obstacle_mocap].set(jax.vmap(_yaw_quat)(oyaw)),
+            )
+            rel = jnp.concatenate(
+                [opos - target, jnp.cos(oyaw)[:, None], jnp.sin(oyaw)[:, None]], -1
+            )
+            obstacle = jnp.where(present[:, None], rel, 0.0)
+        data = mjx.forward(self._world_model(data), data)
+        tcp = self._tcp(data)
+        info = {
+            "rng": keys[0],
+            "t": jnp.zeros((), jnp.int32),
+            "target_pos": target,
+            "target_quat": row["target_quat"],
+            "grasp_pos": row["grasp_pos"],
+            "grasp_rot": row["grasp_rot"],
+            "prev_tcp_z": tcp[1][:, 2],
+            "obstacles": obstacle,
+            "terminal_pending": jnp.zeros((), bool),
+            "truncation": jnp.zeros(()),
+        }
+        terms = self._place_terms(data, info, tcp[0], tcp[1])
+        metrics = {
+            **{f"reward/{k}": v for k, v in terms.items()},
+            "success": jnp.zeros(()),
+            "place_xy": jnp.zeros(()),
+            "diverged": jnp.zeros(()),
+        }
+        obs = self._place_obs(data, info, terms, jnp.zeros(()), tcp)
+        return State(
+            data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics=metrics, info=info
+        )
+
+    # ------------------------------------------------------------ reward / success
+    def _object_keypoints(self, data):
+        obj_pos, obj_quat = self._object_pose(data.qpos)
+        kp = self._row(self._keypoints, self._object_id(data))
+        return obj_pos + kp @ quat_to_mat(obj_quat).T
+
+    def _rest_keypoints(self, data, info):
+        """Key-points [R + 1, K, 3] of every rest pose at the target xy, plus the picking pose."""
+        oid = self._object_id(data)
+        kp = self._row(self._keypoints, oid)
+        quats, z = self._row(self._rest_quat, oid), self._row(self._rest_z, oid)
+        rots = jax.vmap(quat_to_mat)(quats)
+        centres = jnp.concatenate(
+            [jnp.broadcast_to(info["target_pos"][:2], (len(z), 2)), z[:, None]], -1
+        )
+        rest = centres[:, None, :] + jnp.einsum("rij,kj->rki", rots, kp)
+        own = info["target_pos"] + kp @ quat_to_mat(info["target_quat"]).T
+        return jnp.concatenate([rest, own[None]], axis=0)
+
+    def _place_terms(self, data, info, tcp_pos, tcp_rot):
+        obj_pos, obj_quat = self._object_pose(data.qpos)
+        d_rest = _reward_rest_keypoint(
+            self._object_keypoints(data), self._rest_keypoints(data, info)
+        )
+        r_obj = quat_to_mat(obj_quat)
+        d_grasp = _reward_grasp_offset(
+            tcp_pos, tcp_rot, obj_pos + r_obj @ info["grasp_pos"], r_obj @ info["grasp_rot"]
+        )
+        cosang = jnp.clip(jnp.dot(tcp_rot[:, 2], info["prev_tcp_z"]), -1.0, 1.0)
+        dir_change = jnp.arccos(cosang - 1e-7 * jnp.sign(cosang))
+        return {"rest_keypoint": d_rest, "grasp_offset": d_grasp, "dir_change": dir_change}
+
+    def _place_reward(self, terms):
+        cfg = self.config
+        s = cfg.reward_scales
+        dense = (
+            s[0]
+            * jnp.exp(-cfg.rest_weight * terms["rest_keypoint"])
+            * jnp.exp(-cfg.grasp_weight * terms["grasp_offset"])
+        )
+        return dense - s[1] * terms["dir_change"]
+
+    def placed(self, data, info) -> tuple[jax.Array, jax.Array]:
+        """(success bool [], xy distance to the target m []): the object lies within
+        `success_xy` of the target in one of its rest poses (down axis within
+        `rest_angle_tol`, COM height within `rest_height_tol`; any yaw)."""
+        cfg = self.config
+        oid = self._object_id(data)
+        obj_pos, obj_quat = self._object_pose(data.qpos)
+        down = quat_to_mat(obj_quat).T @ jnp.array(
+            [0.0, 0.0, -1.0]
+        )  # world down in the object frame
+        rest_down, rest_z = self._row(self._rest_down, oid), self._row(self._rest_z, oid)
+        ang = jnp.arccos(jnp.clip(rest_down @ down, -1.0, 1.0))
+        at_rest = jnp.any(
+            (ang < cfg.rest_angle_tol) & (jnp.abs(obj_pos[2] - rest_z) < cfg.rest_height_tol)
+        )
+        d_xy = jnp.linalg.norm(obj_pos[:2] - info["target_pos"][:2])
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        return at_rest & (d_xy < cfg.success_xy) & finite, d_xy
+
+    # ------------------------------------------------------------ observation / step
+    def _place_obs(self, data, info, terms, last, tcp):
+        p, r, _, vel = tcp
+        obj_pos, obj_quat = self._object_pose(data.qpos)
+        parts = [
+            p,
+            mat_to_quat(r),
+            vel,
+            obj_pos,
+            obj_quat,
+            self._object_keypoints(data).reshape(-1),
+            info["target_pos"],
+            data.qpos[self._finger_qadr],
+        ]
+        if self.config.num_clutter:
+            cl = (
+                jnp.stack([data.qpos[int(a) : int(a) + 2] for a in self._clutter_qadr])
+                - info["target_pos"][:2]
+            )
+            parts.append(cl.reshape(-1))
+        if self.config.num_obstacles:
+            parts.append(info["obstacles"].reshape(-1))
+        parts += [jnp.stack([terms[k] for k in REWARD_TERMS]), jnp.reshape(last, (1,))]
+        return jnp.concatenate([jnp.ravel(x) for x in parts]).astype(jnp.float32)
+
+    def policy_step(self, state: State, action: jax.Array) -> State:
+        cfg = self.config
+        p, r, _, _ = self._tcp(state.data)
+        tp, tr = delta_pose_target(p, r, action, cfg.pos_action_scale, cfg.rot_action_scale)
+        data = self._physics(state.data, tp, tr, 0.0)  # gripper held closed
+        tcp = self._tcp(data)
+        terms = self._place_terms(data, state.info, tcp[0], tcp[1])
+        reward = self._place_reward(terms)
+        t = state.info["t"] + 1
+        last = t >= cfg.episode_length
+        info = {**state.info, "t": t, "prev_tcp_z": tcp[1][:, 2]}
+        obs = self._place_obs(data, info, terms, last.astype(jnp.float32), tcp)
+        diverged = ~(
+            jnp.all(jnp.isfinite(data.qpos))
+            & jnp.all(jnp.isfinite(data.qvel))
+            & jnp.all(jnp.isfinite(obs))
+            & jnp.isfinite(reward)
+        )
+        obs = jnp.where(jnp.isfinite(obs), obs, 0.0)
+        reward = jnp.where(diverged, 0.0, reward)
+        metrics = {
+            **{f"reward/{k}": v for k, v in terms.items()},
+            "success": jnp.zeros(()),
+            "place_xy": jnp.zeros(()),
+        }
+        metrics = {k: jnp.where(diverged | ~jnp.isfinite(v), 0.0, v) for k, v in metrics.items()}
+        metrics["diverged"] = diverged.astype(jnp.float32)
+        info = {**info, "terminal_pending": last & ~diverged}
+        done = (last | diverged).astype(jnp.float32)
+        return state.replace(
+            data=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info
+        )
+
+    def terminal_phase(self, state: State) -> State:
+        """Scripted release: open the gripper holding the pose, then retract back along the
+        approach axis; then the success test and bonus."""
+        cfg = self.config
+        p0, r0, _, _ = self._tcp(state.data)
+        n_open = cfg.release_steps
+        back = -cfg.retract_distance * r0[:, 2]
+
+        def scripted(d, i):
+            frac = jnp.clip((i - n_open + 1.0) / cfg.retract_steps, 0.0, 1.0)
+            return self._physics(d, p0 + back * frac, r0, self._finger_open), None
+
+        data, _ = jax.lax.scan(
+            scripted, state.data, jnp.arange(n_open + cfg.retract_steps, dtype=jnp.float32)
+        )
+        success, d_xy = self.placed(data, state.info)
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        success = success.astype(jnp.float32)
+        metrics = {
+            **state.metrics,
+            "success": success,
+            "place_xy": jnp.where(finite, d_xy, 0.0),
+            "diverged": jnp.maximum(state.metrics["diverged"], 1.0 - finite.astype(jnp.float32)),
+        }
+        info = {**state.info, "terminal_pending": jnp.zeros((), bool)}
+        return state.replace(
+            data=data, reward=state.reward + cfg.success_bonus * success, metrics=metrics, info=info
+        )
+
+
+def _quat_np(q) -> np.ndarray:
+    from envs_mjx.assets._geometry import quat_to_mat as _q2m
+
+    return _q2m(np.asarray(q, float))
+
+
+register("place", PlaceEnv, PlaceConfig)

@@ -1,0 +1,48 @@
+"""Shared RAPS-PPO settings: robosuite primitive subset, 5 primitives per episode, discount
+1 - 1/H = 0.8 (thesis), PPO hyper-parameters of the thesis' PPO table (lr 3e-4, clip 0.2,
+entropy 0.01, GAE 0.95, grad norm 0.5, 10 minibatches)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from envs_mjx.raps import SUITES
+
+HORIZON = 5
+RAPS: dict[str, Any] = {
+    "primitives": SUITES["robosuite"],
+    "horizon": HORIZON,
+    "default_steps": 20,
+    "pos_scale": 0.25,
+    "workspace_low": (0.25, -0.35, 0.005),
+    "workspace_high": (0.8, 0.35, 0.5),
+}
+
+
+def ppo(num_envs: int, num_updates: int, updates_per_call: int, num_eval: int) -> dict[str, Any]:
+    return {
+        "num_envs": num_envs,
+        "unroll_length": HORIZON,
+        "episode_length": HORIZON,
+        "gamma": 1.0 - 1.0 / HORIZON,
+        "gae_lambda": 0.95,
+        "num_epochs": 5,
+        "minibatch_size": num_envs * HORIZON // 10,
+        "learning_rate": 3e-4,
+        "lr_schedule": "fixed",
+        "clip_eps": 0.2,
+        "entropy_coef": 0.01,
+        "max_grad_norm": 0.5,
+        "num_updates": num_updates,
+        "updates_per_call": updates_per_call,
+        "num_eval_episodes": num_eval,
+        "eval_every": 0,
+        "checkpoint_every": 10**6,
+    }
+
+
+def presets() -> dict[str, dict[str, dict[str, Any]]]:
+    return {
+        "full": {"env": {}, "raps": dict(RAPS), "ppo": ppo(4096, 200, 10, 1024)},
+        "small": {"env": {}, "raps": dict(RAPS), "ppo": ppo(64, 24, 4, 64)},
+    }

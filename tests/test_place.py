@@ -1,0 +1,185 @@
+"""The place skill: rest poses (stable faces x 8 yaws, kept if at rest), grasped start states
+from pick's scripted grasp, jit+vmap shapes/finiteness, reward-term golden values, success
+detector golden cases; the scripted release end to end in the slow suite."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs_mjx
+from envs_mjx.assets import multi, objects, rest_poses
+from envs_mjx.skills.place import REWARD_TERMS, _reward_grasp_offset, _reward_rest_keypoint
+
+B = 4
+
+
+@pytest.fixture(scope="module")
+def place_env():
+    return envs_mjx.make(
+        "place",
+        grasp_check=False,
+        num_clutter=1,
+        num_obstacles=1,
+        obstacle_prob=1.0,
+        grasp_candidates=64,
+        num_start_states=8,
+    )
+
+
+@pytest.fixture(scope="module")
+def rollout(place_env):
+    s0 = jax.jit(jax.vmap(place_env.reset))(jax.random.split(jax.random.PRNGKey(0), B))
+    a = jax.random.uniform(jax.random.PRNGKey(1), (B, 6), minval=-1, maxval=1)
+    s1 = jax.jit(jax.vmap(place_env.policy_step))(s0, a)
+    return s0, s1
+
+
+def _world(s, w=0):
+    return jax.tree.map(lambda x: x[w], s)
+
+
+def test_box_rest_poses_stay_at_rest_and_unstable_ones_are_dropped():
+    box = objects.make_object("box", 6, cfg=objects.ObjectConfig(size_range=(0.07, 0.07)))
+    hulls = multi.slot_hulls(box, 1)
+    cand = rest_poses.candidate_rest_poses(hulls, max_stable=6, num_yaw=8)
+    assert len(cand) == 6 * 8
+    # A box rests on each of its 6 faces at half the extent along that face's normal.
+    half = np.sort(np.asarray(box.extents) / 2)
+    np.testing.assert_allclose(np.sort(cand.height[::8]), np.repeat(half, 2), atol=1e-6)
+    assert rest_poses.check_rest_poses(box, hulls, cand).all()
+    # Balanced on an edge (45 deg about x from the identity rest): it topples -> rejected.
+    c, s = np.cos(np.pi / 8), np.sin(np.pi / 8)
+    q = np.array([c, s, 0.0, 0.0])
+    from envs_mjx.assets._geometry import quat_to_mat
+
+    pts = np.concatenate(hulls) @ quat_to_mat(q).T
+    edge = rest_poses.RestPoses(
+        q[None], np.array([-pts[:, 2].min()]), np.zeros(1, int), np.zeros(1)
+    )
+    assert not rest_poses.check_rest_poses(box, hulls, edge).any()
+
+
+def test_place_shapes_and_finiteness(place_env, rollout):
+    s0, s1 = rollout
+    n = place_env.observation_size
+    # 3+4+6+3+4+48 + target 3 + fingers 2 + 1 clutter*2 + 1 obstacle*5 + 3 terms + 1 flag
+    assert n == 3 + 4 + 6 + 3 + 4 + 48 + 3 + 2 + 2 + 5 + 3 + 1
+    assert s0.obs.shape == s1.obs.shape == (B, n) and place_env.action_size == 6
+    for s in (s0, s1):
+        assert np.all(np.isfinite(s.obs)) and np.all(np.isfinite(s.reward))
+        assert np.all(np.isfinite(s.data.qpos)) and np.all(np.isfinite(s.data.qvel))
+    assert set(f"reward/{k}" for k in REWARD_TERMS) <= set(s1.metrics)
+    assert envs_mjx.default_config("place").success_bonus == 15.0
+
+
+def test_start_states_hold_the_object_in_the_start_cuboid(place_env, rollout):
+    s0, _ = rollout
+    cfg = place_env.config
+    st = {k: np.asarray(v) for k, v in place_env.start_states.items()}
+    assert st["qpos"].shape == (cfg.num_start_states, place_env.mj_model.nq)
+    obj = np.asarray(s0.obs[:, 13:16])
+    target = np.asarray(s0.info["target_pos"])
+    # Object held above the table (start_lift over the pick pose) and fingers not shut.
+    assert np.all(obj[:, 2] - target[:, 2] > cfg.start_lift - 0.02)
+    assert np.all(np.abs(obj[:, :2] - target[:, :2]) < cfg.start_cube / 2 + 0.03)
+    fingers = np.asarray(s0.data.qpos[:, place_env._finger_qadr]).sum(-1)
+    assert np.all(fingers > 0.002) and np.all(fingers < 0.079)
+    # The stored in-hand grasp reproduces the TCP pose from the object pose (grasp offset 0).
+    np.testing.assert_allclose(np.asarray(s0.metrics["reward/grasp_offset"]), 0.0, atol=1e-4)
+    # Held in the air: not a success.
+    ok, _ = jax.vmap(place_env.placed)(s0.data, s0.info)
+    assert not np.any(np.asarray(ok))
+
+
+def test_reward_terms_golden(place_env):
+    kp = jnp.zeros((4, 3))
+    rest = jnp.stack([kp + jnp.array([0.01, 0.0, 0.0]), kp + jnp.array([0.0, 0.03, 0.0])])
+    assert float(_reward_rest_keypoint(kp, rest)) == pytest.approx(0.01, abs=1e-7)
+    eye = jnp.eye(3)
+    p = jnp.array([0.5, 0.0, 0.2])
+    assert float(_reward_grasp_offset(p + jnp.array([0.02, 0, 0]), eye, p, eye)) == pytest.approx(
+        0.02, abs=1e-7
+    )
+    # Half-turn about z: fingertips (0, +-0.04, 0) swap -> 0.08 each; centre and palm stay: mean 0.04.
+    rz = jnp.diag(jnp.array([-1.0, -1.0, 1.0]))
+    assert float(_reward_grasp_offset(p, rz, p, eye)) == pytest.approx(0.04, abs=1e-7)
+    terms = {
+        "rest_keypoint": jnp.array(0.01),
+        "grasp_offset": jnp.array(0.02),
+        "dir_change": jnp.array(0.01),
+    }
+    # e^-0.15 * e^-0.06 - 5 * 0.01 = 0.860708 * 0.941765 - 0.05 = 0.810584 - 0.05
+    assert float(place_env._place_reward(terms)) == pytest.approx(0.760584, abs=1e-6)
+
+
+def test_success_detector_golden(place_env, rollout):
+    s0, _ = rollout
+    data, info = _world(s0.data), _world(s0.info)
+    a = place_env._obj_qadr
+
+    def at(pos, quat):
+        return data.replace(
+            qpos=data.qpos.at[a : a + 3].set(pos).at[a + 3 : a + 7].set(quat),
+            qvel=jnp.zeros_like(data.qvel),
+        )
+
+    tp, tq = info["target_pos"], info["target_quat"]
+    ok = lambda d: bool(place_env.placed(d, info)[0])  # noqa: E731
+    assert ok(at(tp, tq))  # back on its picking pose
+    assert ok(at(tp + jnp.array([0.03, 0.0, 0.0]), tq))  # 3 cm off: inside 4 cm
+    yaw = jnp.array([np.cos(0.3), 0.0, 0.0, np.sin(0.3)])  # any yaw of a rest pose
+    from envs_mjx.robots.panda.kinematics import mat_to_quat, quat_to_mat
+
+    assert ok(at(tp, mat_to_quat(quat_to_mat(yaw) @ quat_to_mat(tq))))
+    assert not ok(at(tp + jnp.array([0.05, 0.0, 0.0]), tq))  # 5 cm off target
+    assert not ok(at(tp + jnp.array([0.0, 0.0, 0.05]), tq))  # held 5 cm in the air
+    tilt = jnp.array([np.cos(np.pi / 8), np.sin(np.pi / 8), 0.0, 0.0])  # balanced on an edge
+    assert not ok(at(tp, mat_to_quat(quat_to_mat(tq) @ quat_to_mat(tilt))))
+
+
+@pytest.mark.slow
+def test_scripted_place_and_release(place_env):
+    """A privileged scripted policy lowers the object over the target and the release
+    counts it a success; the same policy aimed 8 cm beside the target does not."""
+    keys = jax.random.split(jax.random.PRNGKey(3), B)
+
+    def run(offset):
+        def act(s):
+            obj = s.data.qpos[place_env._obj_qadr : place_env._obj_qadr + 3]
+            goal = s.info["target_pos"] + jnp.array([offset, 0.0, 0.004])
+            return jnp.concatenate([jnp.clip((goal - obj) / 0.05, -0.5, 0.5), jnp.zeros(3)])
+
+        def body(s, _):
+            return place_env.policy_step(s, act(s)), None
+
+        def episode(k):
+            s = place_env.reset(k)
+            s, _ = jax.lax.scan(body, s, (), 60)
+            return place_env.terminal_phase(s)
+
+        return jax.jit(jax.vmap(episode))(keys)
+
+    good, bad = run(0.0), run(0.08)
+    assert float(jnp.mean(good.metrics["success"])) >= 0.75
+    assert float(jnp.max(bad.metrics["success"])) == 0.0
+    assert float(jnp.min(good.reward - 15.0 * good.metrics["success"])) > -5.0
+
+
+@pytest.mark.slow
+def test_place_multi_object():
+    env = envs_mjx.make(
+        "place",
+        num_objects=4,
+        grasp_check=False,
+        grasp_candidates=32,
+        num_clutter=0,
+        num_obstacles=0,
+        num_start_states=16,
+    )
+    oid = np.asarray(env.start_states["oid"])
+    assert len(np.unique(oid)) >= 3
+    s0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 8))
+    assert np.all(np.isfinite(s0.obs)) and np.all(np.asarray(s0.data.userdata[:, 0]) >= 0)

@@ -1,0 +1,183 @@
+"""grasp_handle / open / close: reward-term and success golden values (default), and under
+`-m slow` (MJX compiles) jit+vmap shapes/finiteness, the handle grasp filter and grasped
+start states in simulation."""
+
+from __future__ import annotations
+
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs_mjx
+from envs_mjx.skills.articulate import ArticulateConfig, ArticulateEnv, dof_ratio, joint_target
+from envs_mjx.skills.grasp_handle import (
+    GraspHandleConfig,
+    GraspHandleEnv,
+    _direction_factor,
+    _reward_grasp_keypoint,
+)
+
+B = 2
+
+
+def test_skills_registered_with_presets():
+    from experiments.manipgen import SKILLS
+
+    for name in ("grasp_handle", "open", "close"):
+        assert name in envs_mjx.registered() and name in SKILLS
+        for preset in ("quick", "full"):
+            exp = SKILLS[name].presets()[preset]
+            from envs_mjx.core.config import apply_overrides
+
+            apply_overrides(envs_mjx.default_config(name), exp["env"])  # valid overrides
+    assert (
+        envs_mjx.default_config("open").task == "open"
+        and envs_mjx.default_config("close").task == "close"
+    )
+
+
+def test_keypoint_and_direction_golden():
+    rot = jnp.eye(3)
+    gp, gr = jnp.array([[0.5, 0.0, 0.3], [0.0, 0.0, 1.0]]), jnp.stack([rot, rot])
+    # At a pre-grasp: 0. 1 cm along x: every key-point is 1 cm off -> 0.01.
+    assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.3]), rot, gp, gr)) == pytest.approx(
+        0.0, abs=1e-7
+    )
+    assert float(_reward_grasp_keypoint(jnp.array([0.51, 0.0, 0.3]), rot, gp, gr)) == pytest.approx(
+        0.01, abs=1e-6
+    )
+    # Rotating 90 deg about the closing axis (y) is free (5-dof key-points) ...
+    ry = jnp.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.3]), ry, gp, gr)) == pytest.approx(
+        0.0, abs=1e-6
+    )
+    # ... about z it is not: y -> -x moves the +-0.5 m points by 0.5*sqrt(2) each -> mean 0.4714.
+    rz = jnp.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.3]), rz, gp, gr)) == pytest.approx(
+        2 * 0.5 * 2**0.5 / 3, abs=1e-5
+    )
+    # exp(0.5 * min(-g_x - 0.8, 0)): pointing into the face (-g_x = 1) -> 1; sideways -> e^-0.4.
+    assert float(_direction_factor(jnp.array(1.0), 0.5, 0.8)) == pytest.approx(1.0)
+    assert float(_direction_factor(jnp.array(0.0), 0.5, 0.8)) == pytest.approx(
+        np.exp(-0.4), abs=1e-6
+    )
+
+
+def test_grasp_handle_reward_weighted_sum_golden():
+    env = types.SimpleNamespace(config=GraspHandleConfig())
+    terms = {
+        "grasp_keypoint": jnp.array(0.01),
+        "gripper_direction": jnp.array(0.6),
+        "ee_height_change": jnp.array(0.002),
+        "joint_change": jnp.array(0.001),
+    }
+    # ms(-1, 0.01) = 0.565703; exp(0.5 * (0.6 - 0.8)) = 0.904837 -> 0.511871 - 40*0.002 - 100*0.001
+    assert float(GraspHandleEnv._reward(env, terms)) == pytest.approx(
+        0.511871 - 0.08 - 0.1, abs=1e-5
+    )
+
+
+def test_open_reward_weighted_sum_golden():
+    env = types.SimpleNamespace(config=ArticulateConfig(task="open"))
+    terms = {
+        "grasp_keypoint": jnp.array(0.3),
+        "gripper_direction": jnp.array(0.9),
+        "dof_ratio": jnp.array(0.4),
+        "grasp_offset": jnp.array(0.01),
+        "action_yz": jnp.array(0.5),
+    }
+    # ms(0, .) = 1 (ManipGen's open/close temperature); direction 1; exp(-2.5*0.4) = 0.367879
+    # - 30*0.01 - 0.4*0.5 = 0.367879 - 0.3 - 0.2
+    assert float(ArticulateEnv._reward(env, terms)) == pytest.approx(0.367879 - 0.5, abs=1e-5)
+
+
+@pytest.mark.parametrize("kind,hi", [("door", np.pi / 2), ("drawer", 0.3)])
+def test_success_detector_golden(kind, hi):
+    """Full-range targets: a joint at 0.85 range is 'open' (ratio 0.15 < 0.2), at 0.1 or 0.75
+    it is not; 'close' is the mirror image. Doors' partial 30-degree target from 10 degrees
+    is 40 degrees: 25 degrees is 15/90 = 0.167 away -> success, 15 degrees is not."""
+    for task, yes, no in (
+        ("open", (0.85, 0.95, 1.0), (0.1, 0.5, 0.75)),
+        ("close", (0.0, 0.1, 0.15), (0.25, 0.8, 1.0)),
+    ):
+        env = types.SimpleNamespace(config=ArticulateConfig(task=task))
+        target = joint_target(task, 0.5 * hi, 0.0, hi, 0.0)
+        for frac, want in [(f, 1.0) for f in yes] + [(f, 0.0) for f in no]:
+            terms = {"dof_ratio": dof_ratio(jnp.asarray(frac * hi), target, 0.0, hi)}
+            assert float(ArticulateEnv.success(env, terms)) == want, (kind, task, frac)
+    env = types.SimpleNamespace(config=ArticulateConfig(task="open"))
+    t = joint_target("open", jnp.deg2rad(10.0), 0.0, np.pi / 2, jnp.deg2rad(30.0))
+    assert float(t) == pytest.approx(np.deg2rad(40.0))
+    for deg, want in ((25.0, 1.0), (15.0, 0.0)):
+        r = dof_ratio(jnp.deg2rad(deg), t, 0.0, np.pi / 2)
+        assert float(ArticulateEnv.success(env, {"dof_ratio": r})) == want
+    # A partial close near the limit clips at 0.
+    assert float(joint_target("close", jnp.deg2rad(20.0), 0.0, np.pi / 2, jnp.deg2rad(30.0))) == 0.0
+
+
+# ----------------------------------------------------------------------------- simulation
+# Same sizes as the quick CLI check in the report, so the disk caches are shared.
+_SMALL = dict(grasp_candidates=32, num_grasps=16, robot_source="gymnasium_robotics")
+
+
+@pytest.fixture(scope="module")
+def grasp_env():
+    return envs_mjx.make("grasp_handle", **_SMALL)
+
+
+@pytest.fixture(scope="module", params=["open", "close"])
+def art_env(request):
+    return envs_mjx.make(
+        request.param, start_candidates=32, num_start_states=16, **_SMALL
+    )
+
+
+def _check_batch(env, steps=2):
+    benv = envs_mjx.wrap_for_training(env, randomization_fn=env.randomization_fn(), num_worlds=B)
+    s = jax.jit(benv.reset)(jax.random.split(jax.random.PRNGKey(0), B))
+    step = jax.jit(benv.step)
+    n = env.observation_size
+    assert jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape == (n,)
+    for i in range(steps):
+        s = step(s, jax.random.uniform(jax.random.PRNGKey(i), (B, 6), minval=-1, maxval=1))
+        assert s.obs.shape == (B, n)
+        assert np.all(np.isfinite(s.obs)) and np.all(np.isfinite(s.reward))
+        assert np.all(np.isfinite(s.data.qpos))
+    return s
+
+
+@pytest.mark.slow
+def test_grasp_handle_shapes_and_filter(grasp_env):
+    assert grasp_env.observation_size == 73 and grasp_env.action_size == 6
+    s = _check_batch(grasp_env)
+    assert {
+        f"reward/{k}"
+        for k in ("grasp_keypoint", "gripper_direction", "ee_height_change", "joint_change")
+    } <= set(s.metrics)
+    # The filter kept only poses whose scripted close + pull holds the handle: re-running
+    # the check on them succeeds; the same poses 12 cm out along the approach close on air.
+    check = jax.jit(jax.vmap(grasp_env.scripted_grasp_success))
+    pos, rot = jnp.asarray(grasp_env.grasps.pos[:4]), jnp.asarray(grasp_env.grasps.rot[:4])
+    assert np.all(np.asarray(check(pos, rot)))
+    away = pos - 0.12 * rot[:, :, 2]
+    assert not np.any(np.asarray(check(away, rot)))
+    assert 0 < len(grasp_env.grasps) <= 32
+
+
+@pytest.mark.slow
+def test_open_close_start_states_hold_the_handle(art_env):
+    cfg = art_env.config
+    assert art_env.observation_size == 78
+    st = art_env.start_states
+    assert 0 < len(st["q"]) <= 16
+    lo, hi = art_env.mj_model.jnt_range[art_env.ids.joint]
+    ratio = (st["q"] - lo) / (hi - lo)
+    r0, r1 = art_env._start_ratio()
+    assert np.all((ratio > r0 - 0.05) & (ratio < r1 + 0.05))
+    assert np.all(st["fingers"].sum(-1) > cfg.grasp_success_gap)  # closed on the handle
+    s = _check_batch(art_env, steps=3)
+    # Holding still keeps the grasp: after 3 random steps the fingers are still apart.
+    assert np.all(np.asarray(s.data.qpos[:, 7:9]).sum(-1) > cfg.grasp_success_gap)

@@ -76,10 +76,10 @@ class DatagenConfig:
     in_hand_points: int = field(
         256, low=1, doc="in-hand object surface points stored per trajectory (hand frame)"
     )
-    oversample: int = field(
-        3,
+    problem_tries: int = field(
+        8,
         low=1,
-        doc="problems drawn per kept one (the sphere model rejects some MuJoCo-valid ones)",
+        doc="draws of a problem of its decided type (tight/free, in hand or not) before it is skipped",
     )
     exact_recheck: bool = field(
         True, doc="re-check smoothed paths with MuJoCo mesh geometry incl. self-collision"
@@ -154,12 +154,67 @@ def _smooth_fitting(path: np.ndarray, checker, max_step: float = 0.1, tries: int
     return sm, True
 
 
+def _problem_config(cfg: DatagenConfig):
+    from envs_mjx.assets.scenes import ProblemConfig
+
+    return ProblemConfig(
+        tight_space_ratio=cfg.tight_space_ratio,
+        in_hand_ratio=cfg.in_hand_ratio,
+        resample_tries=cfg.problem_tries,
+    )
+
+
+def _expert_accept(obs) -> Callable[[np.ndarray, dict | None], np.ndarray]:
+    """`sample_problems`' `accept`: the expert's own sphere checker (with the held object).
+    MuJoCo validates against the meshes; the sphere model is more conservative, so a start
+    or goal must pass both or the planner would reject the problem. One checker per held
+    object, the latest kept (the sampler asks for one object at a time)."""
+    from genjax.planning import CheckerConfig, CollisionChecker
+    from genjax.planning.collision import held_object
+
+    cache: dict[str, CollisionChecker] = {}
+
+    def accept(qs: np.ndarray, in_hand: dict | None) -> np.ndarray:
+        key = json.dumps(in_hand, sort_keys=True)
+        if key not in cache:
+            cache.clear()
+            cache[key] = CollisionChecker(obs, CheckerConfig(), **held_object(in_hand))
+        return cache[key].check(qs)
+
+    return accept
+
+
+def sample_unit_problems(cfg: DatagenConfig, unit: int) -> list:
+    """The planning problems of work unit `unit` (its scene and sampled problems, valid for
+    both MuJoCo and the expert's checker), without planning: what `run_unit` plans."""
+    from envs_mjx.assets.scenes import generate_scene
+    from genjax.planning import Obstacles
+
+    cfg = validate(cfg)
+    scene = generate_scene(unit_seed(cfg.seed, unit))
+    return _unit_problems(cfg, unit, scene, Obstacles.from_shapes(scene.obstacles()))
+
+
+def _unit_problems(cfg: DatagenConfig, unit: int, scene, obs) -> list:
+    from envs_mjx.assets.scenes import sample_problems
+
+    return sample_problems(
+        scene,
+        cfg.problems_per_scene,
+        seed=unit_seed(cfg.seed, unit),
+        cfg=_problem_config(cfg),
+        name=f"unit{unit}",
+        accept=_expert_accept(obs),
+    )
+
+
 def run_unit(cfg: DatagenConfig, unit: int) -> dict:
     """Work unit `unit`: {"unit", "trajectories": columns, "problems": columns, "timing"}.
     Columns are numpy arrays in the shard layout (`genjax.datagen.shards`)."""
     _setup_worker_jax()
-    from envs_mjx.assets.scenes import ProblemConfig, generate_scene, sample_problems
+    from envs_mjx.assets.scenes import generate_scene
     from envs_mjx.assets.scenes.problems import CollisionChecker as ExactChecker
+    from envs_mjx.assets.scenes.problems import problem_type
     from genjax.planning import CheckerConfig, CollisionChecker, ExpertConfig, Obstacles, plan
     from genjax.planning.collision import held_object
     from genjax.planning.pointcloud import sample_obstacle_points, sample_shape_surface
@@ -169,20 +224,9 @@ def run_unit(cfg: DatagenConfig, unit: int) -> dict:
     s = unit_seed(cfg.seed, unit)
     scene = generate_scene(s)
     scene_s = time.perf_counter() - wall0
-    pcfg = ProblemConfig(tight_space_ratio=cfg.tight_space_ratio, in_hand_ratio=cfg.in_hand_ratio)
-    # MuJoCo validated these starts/goals against the meshes; the planner's sphere model is
-    # more conservative, so draw extra problems and keep the first ones valid for it too.
-    drawn = sample_problems(
-        scene, cfg.oversample * cfg.problems_per_scene, seed=s, cfg=pcfg, name=f"unit{unit}"
-    )
-    obstacles = list(drawn[0].obstacles) if drawn else scene.obstacles()
+    obstacles = scene.obstacles()
     obs = Obstacles.from_shapes(obstacles)
-    problems = []
-    for p in drawn:
-        if len(problems) < cfg.problems_per_scene:
-            ck = CollisionChecker(obs, CheckerConfig(), **held_object(p.in_hand))
-            if ck.check(np.stack([p.start, p.goal])).all():
-                problems.append(p)
+    problems = _unit_problems(cfg, unit, scene, obs)
     obstacle_pts = sample_obstacle_points(obstacles, cfg.obstacle_points, seed=s)
     exact = ExactChecker(obstacles, None, 0.0) if cfg.exact_recheck else None
     setup_cpu = time.process_time() - cpu0
@@ -196,7 +240,7 @@ def run_unit(cfg: DatagenConfig, unit: int) -> dict:
     traj_rows, prob_rows = [], []
     for j, p in enumerate(problems):
         c0 = time.process_time()
-        kind = ("tight" if "_tight" in p.name else "free") + ("_inhand" if p.in_hand else "")
+        kind = problem_type(p)
         checker = CollisionChecker(obs, CheckerConfig(), **held_object(p.in_hand))
         res = plan(checker, np.asarray(p.start), np.asarray(p.goal), ecfg)
         status, accepted = res.status, False
@@ -497,4 +541,4 @@ def generate(
     return summary
 
 
-__all__ = ["DatagenConfig", "generate", "run_unit", "unit_seed"]
+__all__ = ["DatagenConfig", "generate", "run_unit", "sample_unit_problems", "unit_seed"]

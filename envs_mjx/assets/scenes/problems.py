@@ -34,7 +34,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import jax
@@ -377,10 +377,19 @@ class ProblemConfig:
         (0.05, 0.05, 0.05), doc="offset from the finger midpoint, hand frame, m (xyz range)")
     collision_distance: float = field(0.01, low=0.0, doc="m (collision checking distance 1cm)")
     max_tries: int = field(500, low=1, doc="configuration draws per start or goal")
-    tight_tries: int = field(40, low=1, doc="target poses tried per tight-space goal")
+    tight_tries: int = field(40, low=1, doc="target poses tried per tight-space goal draw")
+    resample_tries: int = field(
+        8, low=1, doc="draws of a problem of its decided type before it is skipped"
+    )
     ik_seeds: int = field(64, low=1, doc="random IK seeds per tight-space target pose")
     ik_tolerance: float = field(0.01, low=0.0, doc="max IK error (m + rad) accepted")
     region_margin: float = field(0.03, low=0.0, doc="targets keep this far inside regions, m")
+    reach: float = field(
+        0.9, low=0.0, doc="targets farther than this from the shoulder (link1 joint) are not tried, m"
+    )
+    hand_clearance: float = field(
+        0.045, low=0.0, doc="targets keep this far from a region's floor and ceiling (hand), m"
+    )
     min_region_half_height: float = field(
         0.06, low=0.0, doc="regions lower or narrower than twice this get no goals (hand size), m")
 
@@ -413,10 +422,18 @@ def _in_hand(rng: np.random.Generator, cfg: ProblemConfig) -> dict:
             "half_extents": [float(v) / 2 for v in rng.uniform(lo, hi, 3)]}
 
 
-def _free_config(rng, checker: CollisionChecker, cfg: ProblemConfig) -> np.ndarray | None:
+#: Extra validity test of configurations: (qs [N, 7] rad, in-hand shape or None) -> bool [N].
+Accept = Callable[[np.ndarray, "dict | None"], np.ndarray]
+
+
+def _valid(checker: CollisionChecker, q: np.ndarray, ok) -> bool:
+    return not checker.in_collision(q) and (ok is None or bool(ok(q[None])[0]))
+
+
+def _free_config(rng, checker: CollisionChecker, cfg: ProblemConfig, ok=None) -> np.ndarray | None:
     for _ in range(cfg.max_tries):
         q = rng.uniform(checker.lower, checker.upper)
-        if not checker.in_collision(q):
+        if _valid(checker, q, ok):
             return q
     return None
 
@@ -431,80 +448,171 @@ def _target_rotation(rng, region: OrientedBox, category: str) -> np.ndarray:
     x /= np.linalg.norm(x)
     # Horizontal approach: finger-opening axis (TCP y) horizontal, the hand's wide side
     # along the region's width; top-down: any roll.
-    roll = (float(rng.choice([-1.0, 1.0])) * np.pi / 2 + float(rng.uniform(-0.3, 0.3))
-            if abs(z[2]) < 0.9 else float(rng.uniform(-np.pi, np.pi)))
+    roll = (
+        float(rng.choice([-1.0, 1.0])) * np.pi / 2 + float(rng.uniform(-0.3, 0.3))
+        if abs(z[2]) < 0.9
+        else float(rng.uniform(-np.pi, np.pi))
+    )
     x = np.cos(roll) * x + np.sin(roll) * np.cross(z, x)
     return np.stack([x, np.cross(z, x), z], axis=1)
 
 
-def _tight_config(rng, scene, checker: CollisionChecker, cfg: ProblemConfig,
-                  robot_source: str) -> np.ndarray | None:
-    regions = [(a.category, r) for a in scene.assets for r in a.regions
-               if r.half_extents[2] >= cfg.min_region_half_height
-               and r.half_extents[1] >= cfg.min_region_half_height]
+def goal_regions(scene, cfg: ProblemConfig | None = None) -> list[tuple[str, OrientedBox]]:
+    """(asset category, region) of every task region of `scene` that takes tight-space
+    goals: at least twice `min_region_half_height` high and wide (the hand fits), with a
+    point within `reach` of the shoulder."""
+    cfg = cfg or ProblemConfig()
+    return [
+        (a.category, r)
+        for a in scene.assets
+        for r in a.regions
+        if r.half_extents[2] >= cfg.min_region_half_height
+        and r.half_extents[1] >= cfg.min_region_half_height
+        and np.linalg.norm(_closest(r, _SHOULDER) - _SHOULDER) <= cfg.reach
+    ]
+
+
+#: The Panda's shoulder (joint 2 axis) in the base frame, m: the centre of its reach.
+_SHOULDER = np.array([0.0, 0.0, 0.333])
+
+
+def _closest(r: OrientedBox, p: np.ndarray) -> np.ndarray:
+    local = np.clip(r.rotation.T @ (p - r.position), -r.half_extents, r.half_extents)
+    return r.position + r.rotation @ local
+
+
+def _target(rng, cat: str, reg: OrientedBox, cfg: ProblemConfig, draws: int = 8) -> np.ndarray:
+    """A TCP target inside `reg` (kept `region_margin` from its sides, `hand_clearance` from
+    floor and ceiling, in the front half unless entered from above), preferring one within
+    `reach` (the first of `draws` draws that is)."""
+    room = np.maximum(reg.half_extents - cfg.region_margin, 0.0)
+    room[2] = max(reg.half_extents[2] - max(cfg.hand_clearance, cfg.region_margin), 0.0)
+    for _ in range(draws):
+        local = rng.uniform(-room, room)
+        if cat not in ("open_box", "table"):  # front half: the hand enters from local -x
+            local[0] = rng.uniform(-room[0], 0.0)
+        p = reg.position + reg.rotation @ local
+        if np.linalg.norm(p - _SHOULDER) <= cfg.reach:
+            break
+    return p
+
+
+def _tight_config(
+    rng, regions, checker: CollisionChecker, cfg: ProblemConfig, robot_source: str, ok=None
+) -> np.ndarray | None:
+    """A collision-free IK solution (passing `ok` too) for a TCP pose in one of `regions`:
+    up to `tight_tries` target poses, `ik_seeds` IK seeds each; None when all fail."""
     if not regions:
         return None
     kin, ik = _ik(robot_source)
     for _ in range(cfg.tight_tries):
         cat, reg = regions[int(rng.integers(len(regions)))]
-        room = np.maximum(reg.half_extents - cfg.region_margin, 0.0)
-        local = rng.uniform(-room, room)
-        if cat not in ("open_box", "table"):  # front half: the hand enters from local -x
-            local[0] = rng.uniform(-room[0], 0.0)
-        p = reg.position + reg.rotation @ local
+        p = _target(rng, cat, reg, cfg)
         rot = _target_rotation(rng, reg, cat)
         seeds = rng.uniform(checker.lower, checker.upper, (cfg.ik_seeds, 7))
         # Half the seeds turn the base towards the target: far more reach it collision-free.
         half = cfg.ik_seeds // 2
         seeds[:half, 0] = np.arctan2(p[1], p[0]) + rng.normal(0.0, 0.2, half)
         seeds = np.clip(seeds, checker.lower, checker.upper).astype(np.float32)
-        qs, errs = ik(jnp.asarray(seeds), jnp.asarray(p, jnp.float32), jnp.asarray(rot, jnp.float32))
+        qs, errs = ik(
+            jnp.asarray(seeds), jnp.asarray(p, jnp.float32), jnp.asarray(rot, jnp.float32)
+        )
         qs, errs = np.asarray(qs, float), np.asarray(errs)
-        for k in np.argsort(errs):
-            if errs[k] > cfg.ik_tolerance:
-                break
-            q = np.clip(qs[k], checker.lower, checker.upper)
+        order = [k for k in np.argsort(errs, kind="stable") if errs[k] <= cfg.ik_tolerance]
+        if not order:
+            continue
+        cands = np.clip(qs[order], checker.lower, checker.upper)
+        # The extra test (the expert's sphere model) is batched over all IK candidates.
+        passed = np.ones(len(cands), bool) if ok is None else np.asarray(ok(cands), bool)
+        for q in cands[passed]:
             if not checker.in_collision(q):
                 return q
     return None
 
 
-def sample_problems(scene, n: int, seed: int, cfg: ProblemConfig | None = None,
-                    robot_source: str = "auto", name: str | None = None,
-                    mesh_dir: str | Path | None = None) -> list[Problem]:
+def problem_types(n: int, seed: int, cfg: ProblemConfig | None = None) -> np.ndarray:
+    """Types of the `n` problems `sample_problems(..., seed)` draws: bool [n, 2] (tight-space
+    goal, object in hand), independent Bernoulli(`tight_space_ratio`, `in_hand_ratio`) draws
+    from their own stream of `seed`, so retries never change them and the first k of n are
+    the types of n = k."""
+    cfg = cfg or ProblemConfig()
+    u = np.random.default_rng([int(seed), 0]).uniform(size=(n, 2))
+    return u < np.array([cfg.tight_space_ratio, cfg.in_hand_ratio])
+
+
+def problem_type(p: Problem) -> str:
+    """"free" | "tight", + "_inhand": the type of a `sample_problems` problem (its name)."""
+    return ("tight" if "_tight" in p.name else "free") + ("_inhand" if p.in_hand else "")
+
+
+def sample_problems(
+    scene,
+    n: int,
+    seed: int,
+    cfg: ProblemConfig | None = None,
+    robot_source: str = "auto",
+    name: str | None = None,
+    mesh_dir: str | Path | None = None,
+    accept: Accept | None = None,
+) -> list[Problem]:
     """`n` problems in `scene` (a `Scene`), deterministic in `seed`.
 
-    Start: uniform in the joint limits, collision-free. Goal: with `tight_space_ratio`, an IK
-    solution (`PandaKinematics.ik`) for a TCP pose inside a task region, else like the start;
-    a tight goal that cannot be found falls back to a free one (the name then says "free").
-    With `in_hand_ratio` an in-hand primitive is attached, and both configurations are
-    collision-free with it. Problems are named f"{name}_{i:04d}_{tight|free}[_inhand]".
-    Problems whose start or goal cannot be found within the tries are skipped.
+    Each problem's type is decided first (`problem_types`): tight-space goal with
+    `tight_space_ratio`, object in hand with `in_hand_ratio`, independently. Problem i then
+    draws from its own stream of (`seed`, i): the in-hand primitive if its type has one, a
+    start uniform in the joint limits, and a goal that is an IK solution
+    (`PandaKinematics.ik`) for a TCP pose inside a task region (`goal_regions`) if tight,
+    else drawn like the start. Every configuration is collision-free (MuJoCo, with the
+    held object) and passes `accept(qs, in_hand)` when given (e.g. the planner's checker, so
+    no problem is rejected later). A draw whose start or goal is not found within the tries
+    is replaced by a new draw of the same type, up to `resample_tries` draws; only then is
+    problem i skipped (a tight one always in a scene without `goal_regions`). Problems are
+    named f"{name}_{i:04d}_{tight|free}[_inhand]" (`problem_type`).
     """
     cfg = validate(cfg or ProblemConfig())
-    rng = np.random.default_rng(seed)
     obstacles = scene.obstacles(mesh_dir)
     name = name or f"scene{scene.seed}"
+    regions = goal_regions(scene, cfg)
     checker = CollisionChecker(obstacles, None, cfg.collision_distance, robot_source)
     out = []
-    for i in range(n):
-        in_hand = _in_hand(rng, cfg) if rng.uniform() < cfg.in_hand_ratio else None
-        checker.set_in_hand(in_hand)
-        tight = rng.uniform() < cfg.tight_space_ratio
-        start = _free_config(rng, checker, cfg)
-        goal = _tight_config(rng, scene, checker, cfg, robot_source) if tight else None
-        tight = goal is not None
-        if goal is None:
-            goal = _free_config(rng, checker, cfg)
-        if start is None or goal is None:
+    for i, (tight, held) in enumerate(problem_types(n, seed, cfg)):
+        if tight and not regions:
             continue
-        label = f"{name}_{i:04d}_{'tight' if tight else 'free'}" + ("_inhand" if in_hand else "")
-        out.append(Problem(label, tuple(float(v) for v in start), tuple(float(v) for v in goal),
-                           tuple(obstacles), in_hand))
+        rng = np.random.default_rng([int(seed), 1, i])
+        for _ in range(cfg.resample_tries):
+            in_hand = _in_hand(rng, cfg) if held else None
+            checker.set_in_hand(in_hand)
+            ok = None if accept is None else functools.partial(_call, accept, in_hand)
+            start = _free_config(rng, checker, cfg, ok)
+            if start is None:
+                continue
+            goal = (
+                _tight_config(rng, regions, checker, cfg, robot_source, ok)
+                if tight
+                else _free_config(rng, checker, cfg, ok)
+            )
+            if goal is None:
+                continue
+            label = f"{name}_{i:04d}_{'tight' if tight else 'free'}" + ("_inhand" if held else "")
+            out.append(
+                Problem(
+                    label,
+                    tuple(float(v) for v in start),
+                    tuple(float(v) for v in goal),
+                    tuple(obstacles),
+                    in_hand,
+                )
+            )
+            break
     return out
 
 
+def _call(accept: Accept, in_hand: dict | None, qs: np.ndarray) -> np.ndarray:
+    return np.asarray(accept(np.asarray(qs, float).reshape(-1, 7), in_hand), bool)
+
+
 __all__ = [
-    "CollisionChecker", "Problem", "ProblemConfig", "add_shape", "load_problems",
-    "sample_problems", "validate_problem", "write_problems",
+    "Accept", "CollisionChecker", "Problem", "ProblemConfig", "add_shape", "goal_regions",
+    "load_problems", "problem_type", "problem_types", "sample_problems", "validate_problem",
+    "write_problems",
 ]

@@ -1,0 +1,331 @@
+"""The PSL pipeline on a CPU MuJoCo scene: plan -> per stage (sequence -> local policy until
+the stage condition holds or the stage times out), reporting success and stages completed.
+
+`TabletopScene` is our two-stage task ("the red cube goes onto the green plate"): the
+normalised Panda on the ManipGen table-top (`envs_mjx.skills._tabletop.build_tabletop`), a
+free cube, a static plate and two calibrated global cameras. The arm is torque-driven: joint
+targets are tracked by a joint PD with gravity compensation; a local-policy action is a TCP
+position delta (m, <= `max_delta` per step) and a gripper command, turned into joint targets
+by IK. `ScriptedLocalPolicy` (top-down grasp / lower-and-release place) acts from the same
+estimated poses the stage conditions use; a learned PSL or distilled ManipGen policy plugs in
+through the same `LocalPolicy` call.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import Protocol
+
+import mujoco
+import numpy as np
+
+from genjax.deploy.plan import perception as P
+from genjax.deploy.plan import stages as S
+from genjax.deploy.plan.llm import plan_task
+from genjax.deploy.plan.parser import ParsedPlan
+from genjax.deploy.plan.sequencing import Sequencer, SequencerConfig
+
+log = logging.getLogger("genjax.psl")
+
+_KP = np.array([600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0])
+_KD = np.array([50.0, 50.0, 50.0, 20.0, 20.0, 20.0, 10.0])
+
+
+def _look_at_quat(pos, target) -> list[float]:
+    f = np.asarray(target, float) - np.asarray(pos, float)
+    f /= np.linalg.norm(f)
+    x = np.cross(f, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    z = -f
+    y = np.cross(z, x)
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.stack([x, y, z], 1).reshape(-1))
+    return list(q)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    cube_half: float = 0.02
+    cube_xy: tuple[float, float] = (0.5, -0.12)
+    plate_xy: tuple[float, float] = (0.5, 0.15)
+    plate_half: tuple[float, float, float] = (0.06, 0.06, 0.005)
+    xy_noise: float = 0.03  # uniform +- noise on both positions per episode (m)
+    substeps: int = 25  # physics steps per local-policy step (2 ms each)
+    cameras: tuple[tuple[str, tuple, tuple], ...] = (
+        ("global_front", (1.35, 0.0, 0.75), (0.5, 0.0, 0.0)),
+        ("global_side", (0.55, -0.85, 0.7), (0.5, 0.05, 0.0)),
+    )
+    image: tuple[int, int] = (128, 96)  # width, height
+
+
+class TabletopScene:
+    """CPU MuJoCo pick-place scene with global ray-cast RGB-D-segmentation cameras."""
+
+    OBJECTS = {"red cube": ("cube",), "green plate": ("plate",)}
+
+    def __init__(self, cfg: SceneConfig = SceneConfig()):
+        from envs_mjx.robots.panda.model import ARM_JOINTS, MENAGERIE_HOME, TORQUE_LIMITS
+        from envs_mjx.skills._tabletop import OBJECT, TABLE, build_tabletop, set_collision
+
+        self.cfg = cfg
+
+        def add(spec):
+            wb = spec.worldbody
+            b = wb.add_body(name="cube", pos=[*cfg.cube_xy, cfg.cube_half])
+            b.add_freejoint(name="cube_joint")
+            g = b.add_geom(name="cube_geom", type=mujoco.mjtGeom.mjGEOM_BOX,
+                           size=[cfg.cube_half] * 3, rgba=[0.9, 0.1, 0.1, 1], density=500.0,
+                           condim=4, friction=[1.0, 0.005, 0.0001])  # fmt: skip
+            set_collision(g, OBJECT)
+            p = wb.add_body(name="plate", pos=[*cfg.plate_xy, cfg.plate_half[2]], mocap=True)
+            g = p.add_geom(name="plate_geom", type=mujoco.mjtGeom.mjGEOM_BOX,
+                           size=list(cfg.plate_half), rgba=[0.1, 0.8, 0.2, 1])  # fmt: skip
+            set_collision(g, TABLE)
+            for name, pos, tgt in cfg.cameras:
+                wb.add_camera(name=name, pos=list(pos), quat=_look_at_quat(pos, tgt), fovy=50.0)
+
+        self.model, _ = build_tabletop(add, 0, 0.02, 0.05, 0, (0.05, 0.05, 0.05), 0.002, 20, 10)
+        m = self.model
+        self.data = mujoco.MjData(m)
+        self.qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in ARM_JOINTS])
+        self.dadr = np.array([m.jnt_dofadr[m.joint(j).id] for j in ARM_JOINTS])
+        self.act = np.array([m.actuator(f"torque_{j}").id for j in ARM_JOINTS])
+        self.finger_act = m.actuator("fingers").id
+        self.finger_q = m.jnt_qposadr[m.joint("finger_joint1").id]
+        self.cube_q = m.jnt_qposadr[m.joint("cube_joint").id]
+        self.plate_mocap = m.body_mocapid[m.body("plate").id]
+        self.hand_id = m.body("hand").id
+        self.tcp_site = m.site("gripper").id
+        self.home = MENAGERIE_HOME.copy()
+        self.torque_limits = TORQUE_LIMITS
+        w, h = cfg.image
+        self.cameras = [P.RayCamera(m, name, w, h) for name, _, _ in cfg.cameras]
+        self.q_target = self.home.copy()
+        self.gripper = 0.04
+
+    # --------------------------------------------------------------- state
+    def reset(self, seed: int = 0) -> None:
+        rng = np.random.default_rng(seed)
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self.qadr] = self.home
+        d.qpos[self.finger_q : self.finger_q + 2] = 0.04
+        n = self.cfg.xy_noise
+        cube = np.asarray(self.cfg.cube_xy) + rng.uniform(-n, n, 2)
+        d.qpos[self.cube_q : self.cube_q + 7] = [*cube, self.cfg.cube_half, 1, 0, 0, 0]
+        d.mocap_pos[self.plate_mocap] = [
+            *(np.asarray(self.cfg.plate_xy) + rng.uniform(-n, n, 2)), self.cfg.plate_half[2]]  # fmt: skip
+        self.q_target, self.gripper = self.home.copy(), 0.04
+        mujoco.mj_forward(m, d)
+        self.settle(100)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos[self.qadr].copy()
+
+    @property
+    def finger_opening(self) -> float:
+        return float(self.data.qpos[self.finger_q])
+
+    def hand_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        d = self.data
+        return d.xpos[self.hand_id].copy(), d.xmat[self.hand_id].reshape(3, 3).copy()
+
+    def tcp(self) -> np.ndarray:
+        return self.data.site_xpos[self.tcp_site].copy()
+
+    def frames(self) -> list[P.Frame]:
+        return [c.render(self.data) for c in self.cameras]
+
+    def true_pos(self, label: str) -> np.ndarray:
+        return self.data.xpos[self.model.body(self.OBJECTS[label][0]).id].copy()
+
+    # --------------------------------------------------------------- control
+    def _physics(self, n: int) -> None:
+        m, d = self.model, self.data
+        for _ in range(n):
+            q, qd = d.qpos[self.qadr], d.qvel[self.dadr]
+            tau = _KP * (self.q_target - q) - _KD * qd + d.qfrc_bias[self.dadr]
+            d.ctrl[self.act] = np.clip(tau, -self.torque_limits, self.torque_limits)
+            d.ctrl[self.finger_act] = self.gripper
+            mujoco.mj_step(m, d)
+
+    def settle(self, n: int) -> None:
+        self._physics(n)
+
+    def track(self, path: np.ndarray, resolution: float = 0.04, steps_per: int = 8) -> None:
+        """Follows a joint path [T, 7] (densified to `resolution` rad per waypoint)."""
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            k = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
+            for t in np.arange(1, k + 1) / k:
+                self.q_target = a + t * (b - a)
+                self._physics(steps_per)
+        self._physics(150)
+
+    def act(self, q_target: np.ndarray, gripper: float) -> None:
+        self.q_target, self.gripper = np.asarray(q_target, float), float(gripper)
+        self._physics(self.cfg.substeps)
+
+    def success(self) -> bool:
+        """True poses: cube resting on the plate (centre within the plate, bottom on its top)
+        and released (fingers open wider than the cube)."""
+        c = self.true_pos("red cube")
+        p = self.data.mocap_pos[self.plate_mocap]
+        h = self.cfg.plate_half
+        on = np.all(np.abs(c[:2] - p[:2]) <= np.asarray(h[:2]))
+        z_ok = abs(c[2] - (2 * h[2] + self.cfg.cube_half)) < 0.01
+        return bool(on and z_ok and self.finger_opening > self.cfg.cube_half + 0.003)
+
+
+class LocalPolicy(Protocol):
+    """One stage's local controller: `reset(condition)` at stage start, then `__call__(obs)`
+    -> (TCP position delta [3] m, gripper opening per finger m)."""
+
+    def reset(self, condition: str) -> None: ...
+    def __call__(self, obs: dict) -> tuple[np.ndarray, float]: ...
+
+
+class ScriptedLocalPolicy:
+    """Top-down grasp (descend onto the estimated centre, close, lift) and place (lower the
+    held object onto the estimated region, open, retreat), from estimated poses only."""
+
+    def __init__(self, max_delta: float = 0.03, close_steps: int = 3, lift: float = 0.08):
+        self.max_delta, self.close_steps, self.lift = max_delta, close_steps, lift
+
+    def reset(self, condition: str) -> None:
+        self.condition, self.phase, self.count = condition, "approach", 0
+
+    def _toward(self, tcp, goal):
+        d = np.asarray(goal) - tcp
+        n = np.linalg.norm(d)
+        return d if n <= self.max_delta else d * self.max_delta / n
+
+    def __call__(self, obs: dict) -> tuple[np.ndarray, float]:
+        tcp = obs["tcp"]
+        if self.condition == "grasp":
+            obj = obs["object_pos"]
+            goal = np.array([obj[0], obj[1], obj[2] - 0.012])
+            if self.phase == "approach":
+                if np.linalg.norm(goal - tcp) < 0.008:
+                    self.phase = "close"
+                return self._toward(tcp, goal), 0.04
+            if self.phase == "close":
+                self.count += 1
+                if self.count >= self.close_steps:
+                    self.phase, self.lift_from = "lift", tcp.copy()
+                return np.zeros(3), 0.0
+            return self._toward(tcp, self.lift_from + [0, 0, self.lift]), 0.0
+        if self.condition == "place":
+            tgt, obj = obs["target_pos"], obs["object_pos"]
+            goal_obj = np.array([tgt[0], tgt[1], obs["target_top"] + obs["object_half"] + 0.01])
+            if self.phase == "approach":
+                if np.linalg.norm(goal_obj - obj) < 0.01:
+                    self.phase = "release"
+                return self._toward(tcp, tcp + (goal_obj - obj)), 0.0
+            self.count += 1
+            return (np.zeros(3) if self.count < 3 else np.array([0, 0, 0.02])), 0.04
+        raise ValueError(f"condition: scripted policy has no {self.condition!r} behaviour")
+
+
+@dataclasses.dataclass(frozen=True)
+class StageReport:
+    target: str
+    condition: str
+    reach_status: str
+    steps: int
+    completed: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeReport:
+    success: bool
+    stages_completed: int
+    num_stages: int
+    stages: tuple[StageReport, ...]
+    pruned: tuple = ()
+
+
+class PSLPipeline:
+    """plan -> (sequence -> local policy until condition or timeout) per stage."""
+
+    def __init__(self, scene: TabletopScene, policy: LocalPolicy | None = None,
+                 task: str = "tabletop-pick-place", backend: str = "cached",
+                 timeout: int = S.STAGE_TIMEOUT, seq_cfg: SequencerConfig = SequencerConfig(),
+                 neural_mp: str | None = None):  # fmt: skip
+        self.scene, self.timeout = scene, timeout
+        self.policy = policy or ScriptedLocalPolicy()
+        self.plan: ParsedPlan = plan_task(task, tuple(scene.OBJECTS), backend=backend)
+        self.segmenter = P.SimSegmenter(scene.model, scene.OBJECTS)
+        scene.reset(0)
+        _, down = self._fk(scene.home)
+        self.sequencer = Sequencer(self.segmenter, seq_cfg, down_rot=down, neural_mp=neural_mp)
+        self.grasp, self.place = S.GraspCondition(), S.PlaceCondition()
+        self.held: str | None = None
+
+    def _fk(self, q):
+        from genjax.planning.collision import default_kinematics
+
+        p, r = default_kinematics().fk(np.asarray(q, np.float32))
+        return np.asarray(p), np.asarray(r)
+
+    def _obs(self, frames, step) -> dict:
+        sc = self.scene
+        label = self.held if step.condition == "place" else step.target
+        pos, pts = self.sequencer.estimate(frames, label)
+        hand = sc.hand_pose()
+        obs = dict(tcp=sc.tcp(), object_pos=pos, object_points=pts, hand=hand,
+                   opening=sc.finger_opening, object_half=sc.cfg.cube_half)  # fmt: skip
+        if step.condition == "place":
+            tpos, tpts = self.sequencer.estimate(frames, step.target)
+            obs.update(target_pos=tpos, target_top=float(tpts[:, 2].max()))
+        return obs
+
+    def _done(self, step, obs, start) -> bool:
+        caged = self.grasp.caged(obs["object_points"], *obs["hand"], obs["opening"])
+        if step.condition == "grasp":
+            return self.grasp(start, obs["object_pos"], obs["object_points"], *obs["hand"],
+                              obs["opening"])  # fmt: skip
+        if step.condition == "place":
+            bottom = obs["object_pos"][2] - obs["object_half"]
+            pos = np.array([*obs["object_pos"][:2], bottom])
+            return self.place(pos, obs["target_pos"], obs["target_top"]) and not caged
+        raise ValueError(f"condition: no CPU check wired for {step.condition!r}")
+
+    def run_episode(self, seed: int = 0) -> EpisodeReport:
+        sc = self.scene
+        sc.reset(seed)
+        self.held, reports = None, []
+        for step in self.plan.steps:
+            frames = sc.frames()
+            hand = sc.hand_pose()
+            reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
+                                         held=self.held, hand_pose=hand)  # fmt: skip
+            if reach.path is None:
+                reports.append(StageReport(step.target, step.condition, reach.status, 0, False))
+                break
+            sc.track(reach.path)
+            self.policy.reset(step.condition)
+            clock, done = S.StageClock(self.timeout), False
+            start = self._obs(sc.frames(), step)["object_pos"]
+            while not done:
+                obs = self._obs(sc.frames(), step)
+                if self._done(step, obs, start):
+                    done = True
+                    break
+                if clock.tick():
+                    break
+                dpos, grip = self.policy(obs)
+                q, _ = self.sequencer.ik(sc.q_target, sc.tcp() + dpos, self.sequencer.down_rot)
+                sc.act(q, grip)
+            if not done:  # a last look after the final action
+                done = self._done(step, self._obs(sc.frames(), step), start)
+            reports.append(StageReport(step.target, step.condition, reach.status,
+                                       clock.steps, done))  # fmt: skip
+            log.info("PSL stage %s: %s", step, reports[-1])
+            if not done:
+                break
+            self.held = step.target if step.condition == "grasp" else None
+        n_done = sum(r.completed for r in reports)
+        return EpisodeReport(sc.success() and n_done == len(self.plan.steps), n_done,
+                             len(self.plan.steps), tuple(reports), self.plan.pruned)  # fmt: skip

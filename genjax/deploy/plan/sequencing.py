@@ -1,0 +1,141 @@
+"""PSL Sequencing Module (thesis ch.3): from a plan step and calibrated global views to a
+collision-free reach of the target region.
+
+target = mean of the segmented object's cleaned points + a condition-specific offset (above
+the object for grasp, above the region for place, behind it for push, in front of it for
+open/close/turn) -> IK (`PandaKinematics.ik`, top-down TCP) -> a joint path by the OMPL
+expert (`genjax.planning.plan`) on a point-cloud collision checker: the scene cloud minus
+robot (and minus the grasped object) becomes obstacle spheres; a grasped object's convex hull
+joins the robot (its hand-frame bounding box, the checker's in-hand primitive, which
+contains the hull). With a Neural MP checkpoint the Neural MP policy plans instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from genjax.deploy.plan import perception as P
+from genjax.planning import CheckerConfig, CollisionChecker, ExpertConfig, Obstacles, plan
+
+#: Offset (m, world) added to the object's mean point per condition.
+OFFSETS: dict[str, tuple[float, float, float]] = {
+    "grasp": (0.0, 0.0, 0.08),
+    "place": (0.0, 0.0, 0.12),
+    "push": (-0.08, 0.0, 0.02),
+    "open": (-0.08, 0.0, 0.0),
+    "close": (-0.08, 0.0, 0.0),
+    "turn": (0.0, 0.0, 0.06),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SequencerConfig:
+    cloud: P.CloudConfig = P.CloudConfig()
+    collision_voxel: float = 0.025  # m: obstacle spheres from a coarser re-voxelised cloud
+    checker: CheckerConfig = CheckerConfig()
+    expert: ExpertConfig = ExpertConfig(
+        planner="RRTConnect", time_limit=10.0, max_checks=200_000, seed=7
+    )
+    ik_tolerance: float = 0.02  # m + rad: larger final IK error fails the stage target
+
+
+@dataclasses.dataclass(frozen=True)
+class Reach:
+    """One sequencing result: estimated object position, TCP target, joint goal, path."""
+
+    label: str
+    condition: str
+    object_pos: np.ndarray  # [3] mean of the object's points (m)
+    target_pos: np.ndarray  # [3] TCP target (m)
+    q_goal: np.ndarray  # [7]
+    path: np.ndarray | None  # [T, 7] rad, None when planning failed
+    status: str
+
+
+def obstacle_spheres(points: np.ndarray, voxel: float) -> Obstacles:
+    """Obstacle spheres covering a cloud: one per occupied `voxel` cell, at the cell's mean
+    point, radius = the cell's half diagonal (covers every point of the cell)."""
+    pts = P.voxel_downsample(points, voxel)
+    r = np.full(len(pts), voxel * np.sqrt(3) / 2)
+    return Obstacles.make(spheres=list(zip(pts, r, strict=True)))
+
+
+def held_hull_box(obj_points: np.ndarray, hand_pos, hand_rot):
+    """(pos [3], quat [4], half [3]) in the hand frame of the box bounding the convex hull of
+    a grasped object's points (world [N, 3])."""
+    local = (np.asarray(obj_points) - np.asarray(hand_pos)) @ np.asarray(hand_rot)
+    try:
+        local = local[ConvexHull(local).vertices]
+    except (QhullError, ValueError):  # flat or tiny clouds: the points themselves
+        pass
+    lo, hi = local.min(0), local.max(0)
+    return (lo + hi) / 2, np.array([1.0, 0, 0, 0]), np.maximum((hi - lo) / 2, 1e-3)
+
+
+class Sequencer:
+    """Perception + IK + motion planning for one plan step at a time."""
+
+    def __init__(self, segmenter: P.Segmenter, cfg: SequencerConfig = SequencerConfig(),
+                 kinematics=None, down_rot: np.ndarray | None = None,
+                 neural_mp: str | None = None):  # fmt: skip
+        from genjax.planning.collision import default_kinematics
+
+        self.cfg, self.segmenter = cfg, segmenter
+        self.kin = kinematics or default_kinematics()
+        self._ik = jax.jit(functools.partial(self.kin.ik, iters=100))
+        self.down_rot = down_rot
+        self._nmp = None
+        if neural_mp:
+            from genjax.neural_mp import NeuralMPPlanner
+            from genjax.neural_mp.export import load_policy
+
+            params, mcfg, kind = load_policy(neural_mp)
+            self._nmp = NeuralMPPlanner(params, mcfg, robot_points_kind=kind)
+
+    def estimate(self, frames, label: str) -> tuple[np.ndarray, np.ndarray]:
+        """(mean [3], cleaned points [M, 3]) of `label` over the views."""
+        pts = P.object_cloud(frames, self.segmenter, label, self.cfg.cloud)
+        if len(pts) == 0:
+            raise LookupError(f"{label!r} not visible in any view")
+        return pts.mean(0), pts
+
+    def ik(self, q0, pos, rot) -> tuple[np.ndarray, float]:
+        q, err = self._ik(np.asarray(q0, np.float32), np.asarray(pos, np.float32),
+                          np.asarray(rot, np.float32))  # fmt: skip
+        return np.asarray(q, np.float64), float(err)
+
+    def reach(self, frames, q, label: str, condition: str, held: str | None = None,
+              hand_pose=None, target_rot=None) -> Reach:  # fmt: skip
+        """Plans from joints `q` [7] to the region of `label` for `condition`. `held`: label
+        of a grasped object (removed from the scene, its hull joins the robot); `hand_pose`:
+        (pos [3], rot [3, 3]) of the hand, needed with `held`."""
+        obj_pos, _ = self.estimate(frames, label)
+        target = obj_pos + np.asarray(OFFSETS[condition])
+        rot = self.down_rot if target_rot is None else target_rot
+        q_goal, err = self.ik(q, target, rot)
+        if err > self.cfg.ik_tolerance:
+            return Reach(label, condition, obj_pos, target, q_goal, None, f"ik error {err:.3f}")
+        exclude = (held,) if held else ()
+        scene = P.scene_cloud(frames, self.segmenter, exclude, self.cfg.cloud)
+        held_kw = {}
+        if held:
+            _, held_pts = self.estimate(frames, held)
+            held_kw["held_box"] = held_hull_box(held_pts, *hand_pose)
+        if self._nmp is not None:
+            n = self._nmp.model_cfg.num_obstacle_points
+            pts = scene[np.random.default_rng(0).choice(len(scene), n, len(scene) < n)]
+            out = self._nmp.plan(q, q_goal, pts)
+            status = "neural_mp reached" if out.reached else "neural_mp not reached"
+            return Reach(label, condition, obj_pos, target, q_goal, out.path, status)
+        checker = CollisionChecker(
+            obstacle_spheres(scene, self.cfg.collision_voxel), self.cfg.checker, self.kin,
+            **held_kw,
+        )  # fmt: skip
+        res = plan(checker, q, q_goal, self.cfg.expert)
+        path = res.path if res.exact else None
+        return Reach(label, condition, obj_pos, target, q_goal, path, res.status)

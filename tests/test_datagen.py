@@ -91,7 +91,7 @@ SMALL = dict(
     tight_space_ratio=0.0,  # no IK compile in the fast tests (tight goals: test_scenes, benchmark)
     seed=3,
     problems_per_scene=1,
-    oversample=4,
+    problem_tries=2,
     max_checks=2500,
     simplify_checks=800,
     shard_size=1,
@@ -99,6 +99,54 @@ SMALL = dict(
     in_hand_points=32,
     budget=60.0,
 )
+
+
+@pytest.mark.slow  # ~60 s: 10 scenes of IK + checker compiles
+def test_unit_problem_types_follow_the_ratios():
+    # 10 units x 4 problems of the default (thesis) ratios, no planning: every slot is
+    # filled with its seed-decided type, so tight and in-hand shares are 0.5 +- 0.15 (the
+    # old fall-back-to-free sampler gave 21% tight), every problem passes the expert's
+    # checker and every tight goal puts the TCP inside a task region of its own scene.
+    from envs_mjx.assets.scenes import generate_scene, problem_type, problem_types
+    from envs_mjx.robots.panda.kinematics import PandaKinematics
+    from envs_mjx.robots.panda.model import panda_spec
+    from genjax.datagen import sample_unit_problems, unit_seed
+    from genjax.datagen.neural_mp import _problem_config
+    from genjax.planning import CheckerConfig, CollisionChecker, Obstacles
+    from genjax.planning.collision import held_object
+
+    cfg = DatagenConfig(seed=1, problems_per_scene=4)
+    fk = PandaKinematics.from_model(panda_spec("auto")[0].compile()).fk
+    probs, tight_ok = [], 0
+    for u in range(10):
+        got = sample_unit_problems(cfg, u)
+        want = problem_types(4, unit_seed(1, u), _problem_config(cfg))
+        assert [problem_type(p) for p in got] == [
+            ("tight" if t else "free") + ("_inhand" if h else "") for t, h in want
+        ]
+        for p in got:
+            ck = CollisionChecker(
+                Obstacles.from_shapes(list(p.obstacles)), CheckerConfig(), **held_object(p.in_hand)
+            )
+            assert ck.check(np.stack([p.start, p.goal])).all(), p.name
+            if "_tight" in p.name:
+                k = p.name.split("_")[0]
+                seed = (
+                    unit_seed(1, u)
+                    if k == f"unit{u}"
+                    else unit_seed(unit_seed(1, u), int(k.split("s")[-1]))
+                )
+                sc = generate_scene(seed)
+                assert list(p.obstacles) == sc.obstacles()
+                tcp = np.asarray(fk(np.asarray(p.goal, np.float32))[0], float)
+                assert any(r.contains(tcp, tol=0.005) for _, r in sc.regions), p.name
+                tight_ok += 1
+        probs += got
+    assert len(probs) == 40
+    tight = np.mean(["_tight" in p.name for p in probs])
+    held = np.mean([p.in_hand is not None for p in probs])
+    assert abs(tight - 0.5) <= 0.15 and abs(held - 0.5) <= 0.15, (tight, held)
+    assert tight_ok == round(tight * 40) > 0
 
 
 @pytest.fixture(scope="module")

@@ -33,8 +33,11 @@ N_PER_CATEGORY = 150  # 7 categories + the support: 1,200 sampled assets
 
 
 def _range_fields(cfg) -> dict[str, tuple]:
-    return {f.name[: -len("_range")]: getattr(cfg, f.name)
-            for f in dataclasses.fields(cfg) if f.name.endswith("_range")}
+    return {
+        f.name[: -len("_range")]: getattr(cfg, f.name)
+        for f in dataclasses.fields(cfg)
+        if f.name.endswith("_range")
+    }
 
 
 def _check_ranges(asset, cfg):
@@ -51,6 +54,7 @@ def _own_overlap(asset) -> float:
 
 # ----------------------------------------------------------------------------- geometry
 
+
 def test_penetration_golden():
     a = OrientedBox.make([0, 0, 0], [0.5, 0.5, 0.5])
     b = OrientedBox.make([0.9, 0.0, 0.0], [0.5, 0.5, 0.5])
@@ -59,13 +63,15 @@ def test_penetration_golden():
     np.testing.assert_allclose(n, [1, 0, 0], atol=1e-12)
     # A unit cube turned 45 deg about z reaches sqrt(2)/2 = 0.707 along x: at x = 1.25 the
     # gap to a's face at 0.5 is 1.25 - 0.5 - 0.707 = 0.043 > 0, so they are separated.
-    c = OrientedBox.make([1.25, 0, 0], [0.5, 0.5, 0.5], [math.cos(math.pi / 8), 0, 0,
-                                                         math.sin(math.pi / 8)])
+    c = OrientedBox.make(
+        [1.25, 0, 0], [0.5, 0.5, 0.5], [math.cos(math.pi / 8), 0, 0, math.sin(math.pi / 8)]
+    )
     assert penetration(a, c)[0] < 0
     assert penetration(a, c.shifted([-0.1, 0, 0]))[0] == pytest.approx(0.1 - 0.0429, abs=1e-3)
 
 
 # ----------------------------------------------------------------------------- assets
+
 
 @pytest.mark.parametrize("category", CATEGORIES)
 def test_asset_ranges(category):
@@ -89,8 +95,12 @@ def test_asset_ranges(category):
     # The shelf's box count follows its sampled counts.
     if category == "shelf":
         p = a.params
-        n = (p["num_boards"] + (p["backboard_thickness"] >= 0.005) + p["num_vertical_boards"]
-             + p["num_side_columns"])
+        n = (
+            p["num_boards"]
+            + (p["backboard_thickness"] >= 0.005)
+            + p["num_vertical_boards"]
+            + p["num_side_columns"]
+        )
         assert len(a.boxes) == n
 
 
@@ -146,7 +156,7 @@ def test_placed_assets_collision_free(scenes):
         for i, a in enumerate(sc.assets):
             for b in a.boxes:
                 assert penetration(sc.keepout, b)[0] <= 0, (sc.seed, a.name)
-            for other in sc.assets[i + 1:]:
+            for other in sc.assets[i + 1 :]:
                 for b in a.boxes:
                     for c in other.boxes:
                         assert penetration(b, c)[0] <= 0, (sc.seed, a.name, other.name)
@@ -156,7 +166,7 @@ def test_placed_assets_collision_free(scenes):
         for j, ob in enumerate(obbs):
             ob = ob.shrunk(1e-3)
             assert all(penetration(ob, s)[0] <= 0 for s in solids), (sc.seed, j)
-            assert all(penetration(ob, o2.shrunk(1e-3))[0] <= 0 for o2 in obbs[j + 1:])
+            assert all(penetration(ob, o2.shrunk(1e-3))[0] <= 0 for o2 in obbs[j + 1 :])
     assert placed_any >= 3 * len(scenes)
     assert sum(len(sc.objects) for sc in scenes) > 0
 
@@ -173,6 +183,7 @@ def test_scene_compiles(scenes):
 
 
 # ----------------------------------------------------------------------------- problems
+
 
 @pytest.fixture(scope="module")
 def problems(scenes):
@@ -204,8 +215,9 @@ def test_problems_valid(problems, scenes):
         for q in (p.start, p.goal):
             assert c.within_limits(q) and not c.in_collision(q), p.name
         if p.in_hand is not None:
-            sizes = [v for k, v in p.in_hand.items() if k in ("half_extents", "radius",
-                                                                "half_length")]
+            sizes = [
+                v for k, v in p.in_hand.items() if k in ("half_extents", "radius", "half_length")
+            ]
             flat = np.ravel(np.hstack(sizes)) * 2
             assert 0.03 <= flat.max() <= 0.3
         if "_tight" in p.name:
@@ -215,26 +227,67 @@ def test_problems_valid(problems, scenes):
     assert c.robot_meshes > 0  # mesh robot geometry was used for the checks
 
 
+def test_problem_types_decided_first_and_kept(problems, scenes):
+    from envs_mjx.assets.scenes import problem_type, problem_types
+
+    # 40 seed-decided types at the thesis ratios: 0.5 +- 0.15 tight and in hand, and a
+    # prefix of n types is the n = k draw (retries cannot shift them).
+    t = problem_types(40, seed=11)
+    assert t.shape == (40, 2) and np.all(np.abs(t.mean(0) - 0.5) <= 0.15), t.mean(0)
+    np.testing.assert_array_equal(problem_types(6, seed=11), t[:6])
+    # Sampled problems have exactly their decided type (no fall back to free goals).
+    for sc in (scenes[2], scenes[5]):
+        want = problem_types(6, sc.seed)
+        for p in [p for p in problems if p.name.startswith(f"scene{sc.seed}_")]:
+            tight, held = want[int(p.name.split("_")[1])]
+            assert problem_type(p) == ("tight" if tight else "free") + ("_inhand" if held else "")
+
+
 def test_checker_detects_collision(scenes):
     sc = scenes[0]
     # A box around the whole arm at the zero configuration.
-    c = CollisionChecker(sc.obstacles() + [
-        {"type": "box", "position": [0.0, 0.0, 0.6], "quaternion_wxyz": [1.0, 0, 0, 0],
-         "half_extents": [0.05, 0.05, 0.05]}])
+    c = CollisionChecker(
+        sc.obstacles()
+        + [
+            {
+                "type": "box",
+                "position": [0.0, 0.0, 0.6],
+                "quaternion_wxyz": [1.0, 0, 0, 0],
+                "half_extents": [0.05, 0.05, 0.05],
+            }
+        ]
+    )
     assert c.in_collision(np.zeros(7))
 
 
 # ----------------------------------------------------------------------------- JSON
 
+
 def test_json_round_trip(tmp_path, problems, scenes):
     path = tmp_path / "sub" / "problems.json"
-    extra = Problem("shapes", tuple([0.1] * 7), tuple([-0.2] * 7), (
-        {"type": "cylinder", "position": [0.5, 0.1, 0.2], "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0],
-         "radius": 0.05, "half_length": 0.1},
-        {"type": "sphere", "position": [0.4, -0.2, 0.3], "radius": 0.07},
-        {"type": "mesh", "path": "meshes/a.obj", "position": [0.3, 0.0, 0.1],
-         "quaternion_wxyz": [0.0, 1.0, 0.0, 0.0], "scale": [1.0, 2.0, 0.5]},
-    ), {"type": "sphere", "position": [0.0, 0.0, 0.1], "radius": 0.02})
+    extra = Problem(
+        "shapes",
+        tuple([0.1] * 7),
+        tuple([-0.2] * 7),
+        (
+            {
+                "type": "cylinder",
+                "position": [0.5, 0.1, 0.2],
+                "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0],
+                "radius": 0.05,
+                "half_length": 0.1,
+            },
+            {"type": "sphere", "position": [0.4, -0.2, 0.3], "radius": 0.07},
+            {
+                "type": "mesh",
+                "path": "meshes/a.obj",
+                "position": [0.3, 0.0, 0.1],
+                "quaternion_wxyz": [0.0, 1.0, 0.0, 0.0],
+                "scale": [1.0, 2.0, 0.5],
+            },
+        ),
+        {"type": "sphere", "position": [0.0, 0.0, 0.1], "radius": 0.02},
+    )
     probs = list(problems) + [extra]
     write_problems(path, probs)
     assert [p.name for p in path.parent.iterdir()] == ["problems.json"]  # no temp left
@@ -250,10 +303,20 @@ def test_json_round_trip(tmp_path, problems, scenes):
 
 
 def _good() -> dict:
-    return {"name": "p0", "start": [0.0] * 7, "goal": [0.1] * 7,
-            "obstacles": [{"type": "box", "position": [0.5, 0, 0.2],
-                           "quaternion_wxyz": [1.0, 0, 0, 0], "half_extents": [0.1, 0.1, 0.1]}],
-            "in_hand": None}
+    return {
+        "name": "p0",
+        "start": [0.0] * 7,
+        "goal": [0.1] * 7,
+        "obstacles": [
+            {
+                "type": "box",
+                "position": [0.5, 0, 0.2],
+                "quaternion_wxyz": [1.0, 0, 0, 0],
+                "half_extents": [0.1, 0.1, 0.1],
+            }
+        ],
+        "in_hand": None,
+    }
 
 
 BAD = [
@@ -264,16 +327,30 @@ BAD = [
     (lambda d: d.update(name=""), "'name'"),
     (lambda d: d.update(extra=1), "'extra'"),
     (lambda d: d["obstacles"][0].update(type="cone"), "'obstacles[0].type'"),
-    (lambda d: d["obstacles"][0].update(half_extents=[0.1, -0.1, 0.1]),
-     "'obstacles[0].half_extents'"),
-    (lambda d: d["obstacles"][0].update(quaternion_wxyz=[1.0, 1.0, 0, 0]),
-     "'obstacles[0].quaternion_wxyz'"),
+    (
+        lambda d: d["obstacles"][0].update(half_extents=[0.1, -0.1, 0.1]),
+        "'obstacles[0].half_extents'",
+    ),
+    (
+        lambda d: d["obstacles"][0].update(quaternion_wxyz=[1.0, 1.0, 0, 0]),
+        "'obstacles[0].quaternion_wxyz'",
+    ),
     (lambda d: d["obstacles"][0].pop("position"), "'obstacles[0].position'"),
-    (lambda d: d["obstacles"].append({"type": "sphere", "position": [0, 0, 0], "radius": 0}),
-     "'obstacles[1].radius'"),
-    (lambda d: d.update(in_hand={"type": "cylinder", "position": [0, 0, 0.1],
-                                 "quaternion_wxyz": [1, 0, 0, 0], "radius": 0.02}),
-     "'in_hand.half_length'"),
+    (
+        lambda d: d["obstacles"].append({"type": "sphere", "position": [0, 0, 0], "radius": 0}),
+        "'obstacles[1].radius'",
+    ),
+    (
+        lambda d: d.update(
+            in_hand={
+                "type": "cylinder",
+                "position": [0, 0, 0.1],
+                "quaternion_wxyz": [1, 0, 0, 0],
+                "radius": 0.02,
+            }
+        ),
+        "'in_hand.half_length'",
+    ),
     (lambda d: d.update(obstacles={}), "'obstacles'"),
 ]
 
@@ -325,8 +402,12 @@ def test_set_in_hand_matches_compiled(scenes):
     shared = CollisionChecker(obs)
     rng = np.random.default_rng(0)
     shapes = [
-        {"type": "box", "position": [0.0, 0.0, 0.12], "quaternion_wxyz": [1.0, 0, 0, 0],
-         "half_extents": [0.12, 0.05, 0.08]},
+        {
+            "type": "box",
+            "position": [0.0, 0.0, 0.12],
+            "quaternion_wxyz": [1.0, 0, 0, 0],
+            "half_extents": [0.12, 0.05, 0.08],
+        },
         {"type": "sphere", "position": [0.02, 0.0, 0.13], "radius": 0.14},
     ]
     for shape in shapes:
@@ -355,8 +436,11 @@ def test_mesh_folder_objects(tmp_path):
 
     trimesh.creation.box([0.1, 0.2, 0.05]).export(str(tmp_path / "a_box.obj"))
     trimesh.creation.icosphere(radius=0.08, subdivisions=1).export(str(tmp_path / "b_ball.obj"))
-    cfg = SceneConfig(mesh_folder=str(tmp_path), num_objects_on_table_range=(5, 5),
-                      num_objects_per_asset_range=(3, 3))
+    cfg = SceneConfig(
+        mesh_folder=str(tmp_path),
+        num_objects_on_table_range=(5, 5),
+        num_objects_per_asset_range=(3, 3),
+    )
     sc = generate_scene(1, cfg)
     assert sc.objects and all(o.asset.family == "mesh" for o in sc.objects)
     for o in sc.objects:

@@ -2,9 +2,10 @@
 
 Work unit i of a job with seed S is a pure function of (config, S, i): its seed
 `unit_seed(S, i)` draws one procedural scene (`envs_mjx.assets.scenes.generate_scene`),
-`problems_per_scene` start/goal problems in it (`sample_problems`: tight-space goals and
-in-hand objects at the thesis ratios), the obstacle point cloud, and for each problem an
-OMPL plan (`genjax.planning.plan`, deterministic check budget and OMPL seed), cubic-spline
+`problems_per_scene` start/goal problems (`sample_unit_problems`: types decided first
+from the seed, tight-space goals and in-hand objects at the thesis ratios, valid for the
+expert's checker; a type the scene cannot host is redrawn in a fresh scene), the obstacle
+points, and for each problem an OMPL plan (`genjax.planning.plan`, deterministic check budget and OMPL seed), cubic-spline
 smoothing to 50 waypoints (collision-checked again, and re-checked with exact MuJoCo
 geometry including self-collision when `exact_recheck`), hindsight relabelling and the
 reversed copy. Units run anywhere (in-process, local Ray worker processes, an existing Ray
@@ -77,9 +78,14 @@ class DatagenConfig:
         256, low=1, doc="in-hand object surface points stored per trajectory (hand frame)"
     )
     problem_tries: int = field(
-        8,
+        3,
         low=1,
-        doc="draws of a problem of its decided type (tight/free, in hand or not) before it is skipped",
+        doc="draws per scene of a problem of its decided type (tight/free, in hand or not)",
+    )
+    scene_tries: int = field(
+        4,
+        low=1,
+        doc="scenes a problem is drawn in (its type kept) before its slot is left empty",
     )
     exact_recheck: bool = field(
         True, doc="re-check smoothed paths with MuJoCo mesh geometry incl. self-collision"
@@ -184,28 +190,47 @@ def _expert_accept(obs) -> Callable[[np.ndarray, dict | None], np.ndarray]:
     return accept
 
 
-def sample_unit_problems(cfg: DatagenConfig, unit: int) -> list:
-    """The planning problems of work unit `unit` (its scene and sampled problems, valid for
-    both MuJoCo and the expert's checker), without planning: what `run_unit` plans."""
-    from envs_mjx.assets.scenes import generate_scene
+def sample_unit_problems(cfg: DatagenConfig, unit: int, scene=None) -> list:
+    """The planning problems of work unit `unit`, without planning: what `run_unit` plans.
+
+    Their types (tight/free goal, in hand or not) are decided first from the unit seed
+    (`problem_types`); each is drawn in the unit's scene, valid for both MuJoCo and the
+    expert's sphere checker. A problem whose type the scene cannot host (no valid tight goal
+    within `problem_tries` draws) is drawn again in a fresh scene of the unit, up to
+    `scene_tries` scenes, so the realised types follow the configured ratios. Problems keep
+    their slot order and each carries its own scene's obstacles; names are
+    f"unit{unit}[s{k}]_{slot:04d}_{type}" (k: the fresh scene's index). `scene`: the unit's
+    first scene when already generated."""
+    from envs_mjx.assets.scenes import generate_scene, problem_types, sample_problems
     from genjax.planning import Obstacles
 
     cfg = validate(cfg)
-    scene = generate_scene(unit_seed(cfg.seed, unit))
-    return _unit_problems(cfg, unit, scene, Obstacles.from_shapes(scene.obstacles()))
-
-
-def _unit_problems(cfg: DatagenConfig, unit: int, scene, obs) -> list:
-    from envs_mjx.assets.scenes import sample_problems
-
-    return sample_problems(
-        scene,
-        cfg.problems_per_scene,
-        seed=unit_seed(cfg.seed, unit),
-        cfg=_problem_config(cfg),
-        name=f"unit{unit}",
-        accept=_expert_accept(obs),
-    )
+    s = unit_seed(cfg.seed, unit)
+    pcfg = _problem_config(cfg)
+    types = problem_types(cfg.problems_per_scene, s, pcfg)
+    slots: dict[int, object] = {}
+    missing = list(range(cfg.problems_per_scene))
+    for k in range(cfg.scene_tries):
+        if not missing:
+            break
+        sk = s if k == 0 else unit_seed(s, k)
+        scene = scene if k == 0 and scene is not None else generate_scene(sk)
+        prefix = f"unit{unit}" if k == 0 else f"unit{unit}s{k}"
+        got = sample_problems(
+            scene,
+            len(missing),
+            seed=sk,
+            cfg=pcfg,
+            name=prefix,
+            accept=_expert_accept(Obstacles.from_shapes(scene.obstacles())),
+            types=types[missing],
+        )
+        for p in got:  # f"{prefix}_{index into missing}_{type}"
+            _, i, kind = p.name.split("_", 2)
+            j = missing[int(i)]
+            slots[j] = dataclasses.replace(p, name=f"{prefix}_{j:04d}_{kind}")
+        missing = [j for j in missing if j not in slots]
+    return [slots[j] for j in sorted(slots)]
 
 
 def run_unit(cfg: DatagenConfig, unit: int) -> dict:
@@ -224,11 +249,20 @@ def run_unit(cfg: DatagenConfig, unit: int) -> dict:
     s = unit_seed(cfg.seed, unit)
     scene = generate_scene(s)
     scene_s = time.perf_counter() - wall0
-    obstacles = scene.obstacles()
-    obs = Obstacles.from_shapes(obstacles)
-    problems = _unit_problems(cfg, unit, scene, obs)
-    obstacle_pts = sample_obstacle_points(obstacles, cfg.obstacle_points, seed=s)
-    exact = ExactChecker(obstacles, None, 0.0) if cfg.exact_recheck else None
+    problems = sample_unit_problems(cfg, unit, scene)
+    # Problems redrawn in a fresh scene k of the unit (`sample_unit_problems`, name
+    # "unit{u}s{k}_...") bring its obstacles: obstacle model, points and exact checker.
+    per_scene: dict[str, tuple] = {}
+    for p in problems:
+        k = p.name.split("_")[0]
+        if k not in per_scene:
+            o = list(p.obstacles)
+            sk = s if k == f"unit{unit}" else unit_seed(s, int(k.split("s")[-1]))
+            per_scene[k] = (
+                Obstacles.from_shapes(o),
+                sample_obstacle_points(o, cfg.obstacle_points, seed=sk),
+                ExactChecker(o, None, 0.0) if cfg.exact_recheck else None,
+            )
     setup_cpu = time.process_time() - cpu0
     ecfg = ExpertConfig(
         planner=cfg.planner,
@@ -241,6 +275,7 @@ def run_unit(cfg: DatagenConfig, unit: int) -> dict:
     for j, p in enumerate(problems):
         c0 = time.process_time()
         kind = problem_type(p)
+        obs, obstacle_pts, exact = per_scene[p.name.split("_")[0]]
         checker = CollisionChecker(obs, CheckerConfig(), **held_object(p.in_hand))
         res = plan(checker, np.asarray(p.start), np.asarray(p.goal), ecfg)
         status, accepted = res.status, False

@@ -114,3 +114,9 @@ def peers_main(argv: list[str]) -> int:
         state = "installed" if peers.installed(s) else "missing"
         print(f"{s:<10} {state:<9} {peers.peers_root() / s}  {' '.join(pins)}")
     return 0
+
+
+def psl_main(argv: list[str]) -> int:
+    from genjax.deploy.plan.cli import main
+
+    return main(argv)

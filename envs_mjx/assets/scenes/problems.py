@@ -66,12 +66,17 @@ class Problem:
     in_hand: dict | None = None
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "start": list(self.start), "goal": list(self.goal),
-                "obstacles": [dict(o) for o in self.obstacles],
-                "in_hand": None if self.in_hand is None else dict(self.in_hand)}
+        return {
+            "name": self.name,
+            "start": list(self.start),
+            "goal": list(self.goal),
+            "obstacles": [dict(o) for o in self.obstacles],
+            "in_hand": None if self.in_hand is None else dict(self.in_hand),
+        }
 
 
 # ----------------------------------------------------------------------------- validation
+
 
 class _Bad(Exception):
     def __init__(self, field_name: str, why: str):
@@ -137,8 +142,11 @@ def _shape(d, where: str) -> dict:
         out["half_length"] = _pos(d, "half_length", where)
     if t == "mesh":
         s = d["scale"]
-        out["scale"] = (_vec(d, "scale", 3, where, positive=True) if isinstance(s, list)
-                        else _pos(d, "scale", where))
+        out["scale"] = (
+            _vec(d, "scale", 3, where, positive=True)
+            if isinstance(s, list)
+            else _pos(d, "scale", where)
+        )
     return out
 
 
@@ -217,23 +225,37 @@ def load_problems(path: str | Path) -> list[Problem]:
 
 # ----------------------------------------------------------------------------- collisions
 
-_ROBOT_BODIES = frozenset(
-    [f"link{i}" for i in range(8)] + ["hand", "left_finger", "right_finger"])
+_ROBOT_BODIES = frozenset([f"link{i}" for i in range(8)] + ["hand", "left_finger", "right_finger"])
 _CHAIN = [f"link{i}" for i in range(8)] + ["hand"]
 #: Body pairs never self-collision-checked: neighbours on the chain (their meshes touch at
 #: the joints) and the fingers with the hand, link6, link7 and each other.
 _SELF_EXCLUDE = tuple(
-    [(a, b) for i, a in enumerate(_CHAIN) for b in _CHAIN[i + 1: i + 3]]
+    [(a, b) for i, a in enumerate(_CHAIN) for b in _CHAIN[i + 1 : i + 3]]
     + [(b, f) for f in ("left_finger", "right_finger") for b in ("hand", "link7", "link6")]
-    + [("left_finger", "right_finger")])
+    + [("left_finger", "right_finger")]
+)
 
 
-def add_shape(parent, spec: mujoco.MjSpec, shape: dict, name: str, contype: int = 1,
-              conaffinity: int = 1, margin: float = 0.0, base_dir: Path | None = None):
+def add_shape(
+    parent,
+    spec: mujoco.MjSpec,
+    shape: dict,
+    name: str,
+    contype: int = 1,
+    conaffinity: int = 1,
+    margin: float = 0.0,
+    base_dir: Path | None = None,
+):
     """Adds one shape dict as a geom of `parent` (an MjsBody); mesh paths resolve against
     `base_dir` when relative. Returns the geom."""
-    g = parent.add_geom(name=name, pos=shape["position"], contype=contype,
-                        conaffinity=conaffinity, margin=margin, rgba=[0.6, 0.6, 0.6, 1.0])
+    g = parent.add_geom(
+        name=name,
+        pos=shape["position"],
+        contype=contype,
+        conaffinity=conaffinity,
+        margin=margin,
+        rgba=[0.6, 0.6, 0.6, 1.0],
+    )
     if "quaternion_wxyz" in shape:
         g.quat = shape["quaternion_wxyz"]
     t = shape["type"]
@@ -249,8 +271,9 @@ def add_shape(parent, spec: mujoco.MjSpec, shape: dict, name: str, contype: int 
         if not p.is_absolute() and base_dir is not None:
             p = base_dir / p
         s = shape["scale"]
-        m = spec.add_mesh(name=f"{name}_mesh", file=str(p),
-                          scale=list(s) if isinstance(s, list) else [s, s, s])
+        m = spec.add_mesh(
+            name=f"{name}_mesh", file=str(p), scale=list(s) if isinstance(s, list) else [s, s, s]
+        )
         g.type, g.meshname = mujoco.mjtGeom.mjGEOM_MESH, m.name
     return g
 
@@ -268,9 +291,15 @@ class CollisionChecker:
     held primitive in place (one hidden box, cylinder and sphere geom on the hand).
     """
 
-    def __init__(self, obstacles: Sequence[dict], in_hand: dict | None = None,
-                 distance: float = 0.01, robot_source: str = "auto",
-                 base_dir: str | Path | None = None, self_collision: bool = True):
+    def __init__(
+        self,
+        obstacles: Sequence[dict],
+        in_hand: dict | None = None,
+        distance: float = 0.01,
+        robot_source: str = "auto",
+        base_dir: str | Path | None = None,
+        self_collision: bool = True,
+    ):
         from envs_mjx.robots.panda.model import ARM_JOINTS, FINGER_JOINTS, FINGER_MAX, panda_spec
 
         spec, self.source = panda_spec(robot_source)
@@ -290,10 +319,19 @@ class CollisionChecker:
         self._fixed_in_hand = in_hand is not None and in_hand["type"] == "mesh"
         if self._fixed_in_hand:
             add_shape(hand, spec, in_hand, "in_hand", 1, 2, 0.0, bd)
-        for t, size in (("box", [0.01] * 3), ("cylinder", [0.01, 0.01, 0]),
-                        ("sphere", [0.01, 0, 0])):
-            shape = {"type": t, "position": [0.0, 0.0, 0.0], "quaternion_wxyz": [1.0, 0, 0, 0],
-                     "half_extents": size, "radius": 0.01, "half_length": 0.01}
+        for t, size in (
+            ("box", [0.01] * 3),
+            ("cylinder", [0.01, 0.01, 0]),
+            ("sphere", [0.01, 0, 0]),
+        ):
+            shape = {
+                "type": t,
+                "position": [0.0, 0.0, 0.0],
+                "quaternion_wxyz": [1.0, 0, 0, 0],
+                "half_extents": size,
+                "radius": 0.01,
+                "half_length": 0.01,
+            }
             add_shape(hand, spec, {k: shape[k] for k in SHAPE_KEYS[t]}, f"in_hand_{t}", 0, 0)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
@@ -301,9 +339,14 @@ class CollisionChecker:
         m = self.model
         self._slots = {t: m.geom(f"in_hand_{t}").id for t in ("box", "cylinder", "sphere")}
         robot_bodies = {m.body(b).id for b in _ROBOT_BODIES}
-        self._robot_geom = np.array([int(m.geom_bodyid[g]) in robot_bodies and
-                                     g not in self._slots.values() and m.geom(g).name != "in_hand"
-                                     for g in range(m.ngeom)])
+        self._robot_geom = np.array(
+            [
+                int(m.geom_bodyid[g]) in robot_bodies
+                and g not in self._slots.values()
+                and m.geom(g).name != "in_hand"
+                for g in range(m.ngeom)
+            ]
+        )
         self.qpos_adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in ARM_JOINTS])
         self.finger_adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in FINGER_JOINTS])
         self.finger_open = FINGER_MAX
@@ -360,38 +403,47 @@ class CollisionChecker:
 
 # ----------------------------------------------------------------------------- sampling
 
+
 @dataclasses.dataclass(frozen=True)
 class ProblemConfig:
     """Problem sampling (thesis table "General Motion Planning / Obstacle Parameters")."""
 
-    tight_space_ratio: float = field(0.5, low=0.0, high=1.0,
-                                     doc="share of goals inside task regions (tight space ratio 50%)")
+    tight_space_ratio: float = field(
+        0.5, low=0.0, high=1.0, doc="share of goals inside task regions (tight space ratio 50%)"
+    )
     in_hand_ratio: float = field(0.5, low=0.0, high=1.0, doc="(in hand object ratio 0.5)")
-    in_hand_shapes: tuple[str, ...] = field(("box", "cylinder", "sphere"),
-                                            doc="in-hand primitive types")
+    in_hand_shapes: tuple[str, ...] = field(
+        ("box", "cylinder", "sphere"), doc="in-hand primitive types"
+    )
     in_hand_size_range: tuple[float, float] = field(
-        (0.03, 0.3), low=0.0, doc="side / diameter / length, m (in hand object size range)")
+        (0.03, 0.3), low=0.0, doc="side / diameter / length, m (in hand object size range)"
+    )
     in_hand_offset_low: tuple[float, float, float] = field(
-        (-0.05, -0.05, 0.0), doc="offset from the finger midpoint, hand frame, m (xyz range)")
+        (-0.05, -0.05, 0.0), doc="offset from the finger midpoint, hand frame, m (xyz range)"
+    )
     in_hand_offset_high: tuple[float, float, float] = field(
-        (0.05, 0.05, 0.05), doc="offset from the finger midpoint, hand frame, m (xyz range)")
+        (0.05, 0.05, 0.05), doc="offset from the finger midpoint, hand frame, m (xyz range)"
+    )
     collision_distance: float = field(0.01, low=0.0, doc="m (collision checking distance 1cm)")
     max_tries: int = field(500, low=1, doc="configuration draws per start or goal")
     tight_tries: int = field(40, low=1, doc="target poses tried per tight-space goal draw")
     resample_tries: int = field(
-        8, low=1, doc="draws of a problem of its decided type before it is skipped"
+        4, low=1, doc="draws of a problem of its decided type before it is skipped"
     )
     ik_seeds: int = field(64, low=1, doc="random IK seeds per tight-space target pose")
     ik_tolerance: float = field(0.01, low=0.0, doc="max IK error (m + rad) accepted")
     region_margin: float = field(0.03, low=0.0, doc="targets keep this far inside regions, m")
     reach: float = field(
-        0.9, low=0.0, doc="targets farther than this from the shoulder (link1 joint) are not tried, m"
+        0.9,
+        low=0.0,
+        doc="targets farther than this from the shoulder (link1 joint) are not tried, m",
     )
     hand_clearance: float = field(
         0.045, low=0.0, doc="targets keep this far from a region's floor and ceiling (hand), m"
     )
     min_region_half_height: float = field(
-        0.06, low=0.0, doc="regions lower or narrower than twice this get no goals (hand size), m")
+        0.06, low=0.0, doc="regions lower or narrower than twice this get no goals (hand size), m"
+    )
 
 
 @functools.lru_cache(maxsize=4)
@@ -415,11 +467,19 @@ def _in_hand(rng: np.random.Generator, cfg: ProblemConfig) -> dict:
     if t == "sphere":
         return {"type": "sphere", "position": pos, "radius": float(rng.uniform(lo, hi)) / 2}
     if t == "cylinder":
-        return {"type": "cylinder", "position": pos, "quaternion_wxyz": quat,
-                "radius": float(rng.uniform(lo, hi)) / 2,
-                "half_length": float(rng.uniform(lo, hi)) / 2}
-    return {"type": "box", "position": pos, "quaternion_wxyz": quat,
-            "half_extents": [float(v) / 2 for v in rng.uniform(lo, hi, 3)]}
+        return {
+            "type": "cylinder",
+            "position": pos,
+            "quaternion_wxyz": quat,
+            "radius": float(rng.uniform(lo, hi)) / 2,
+            "half_length": float(rng.uniform(lo, hi)) / 2,
+        }
+    return {
+        "type": "box",
+        "position": pos,
+        "quaternion_wxyz": quat,
+        "half_extents": [float(v) / 2 for v in rng.uniform(lo, hi, 3)],
+    }
 
 
 #: Extra validity test of configurations: (qs [N, 7] rad, in-hand shape or None) -> bool [N].
@@ -541,7 +601,7 @@ def problem_types(n: int, seed: int, cfg: ProblemConfig | None = None) -> np.nda
 
 
 def problem_type(p: Problem) -> str:
-    """"free" | "tight", + "_inhand": the type of a `sample_problems` problem (its name)."""
+    """ "free" | "tight", + "_inhand": the type of a `sample_problems` problem (its name)."""
     return ("tight" if "_tight" in p.name else "free") + ("_inhand" if p.in_hand else "")
 
 
@@ -554,6 +614,7 @@ def sample_problems(
     name: str | None = None,
     mesh_dir: str | Path | None = None,
     accept: Accept | None = None,
+    types: np.ndarray | None = None,
 ) -> list[Problem]:
     """`n` problems in `scene` (a `Scene`), deterministic in `seed`.
 
@@ -566,8 +627,9 @@ def sample_problems(
     held object) and passes `accept(qs, in_hand)` when given (e.g. the planner's checker, so
     no problem is rejected later). A draw whose start or goal is not found within the tries
     is replaced by a new draw of the same type, up to `resample_tries` draws; only then is
-    problem i skipped (a tight one always in a scene without `goal_regions`). Problems are
-    named f"{name}_{i:04d}_{tight|free}[_inhand]" (`problem_type`).
+    problem i skipped (a tight one always in a scene without `goal_regions`). `types`
+    (bool [n, 2]) overrides the decided types. Problems are named
+    f"{name}_{i:04d}_{tight|free}[_inhand]" (`problem_type`).
     """
     cfg = validate(cfg or ProblemConfig())
     obstacles = scene.obstacles(mesh_dir)
@@ -575,7 +637,8 @@ def sample_problems(
     regions = goal_regions(scene, cfg)
     checker = CollisionChecker(obstacles, None, cfg.collision_distance, robot_source)
     out = []
-    for i, (tight, held) in enumerate(problem_types(n, seed, cfg)):
+    types = problem_types(n, seed, cfg) if types is None else np.asarray(types, bool)
+    for i, (tight, held) in enumerate(types):
         if tight and not regions:
             continue
         rng = np.random.default_rng([int(seed), 1, i])
@@ -612,7 +675,16 @@ def _call(accept: Accept, in_hand: dict | None, qs: np.ndarray) -> np.ndarray:
 
 
 __all__ = [
-    "Accept", "CollisionChecker", "Problem", "ProblemConfig", "add_shape", "goal_regions",
-    "load_problems", "problem_type", "problem_types", "sample_problems", "validate_problem",
+    "Accept",
+    "CollisionChecker",
+    "Problem",
+    "ProblemConfig",
+    "add_shape",
+    "goal_regions",
+    "load_problems",
+    "problem_type",
+    "problem_types",
+    "sample_problems",
+    "validate_problem",
     "write_problems",
 ]

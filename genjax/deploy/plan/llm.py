@@ -21,7 +21,11 @@ from genjax.deploy.plan.plans import CACHED_PLANS, CONDITIONS
 
 log = logging.getLogger("genjax.psl")
 
-ENV_BASE_URL, ENV_MODEL, ENV_API_KEY = "GENJAX_LLM_BASE_URL", "GENJAX_LLM_MODEL", "GENJAX_LLM_API_KEY"
+ENV_BASE_URL, ENV_MODEL, ENV_API_KEY = (
+    "GENJAX_LLM_BASE_URL",
+    "GENJAX_LLM_MODEL",
+    "GENJAX_LLM_API_KEY",
+)
 
 
 def build_prompt(description: str, conditions: tuple[str, ...] = CONDITIONS) -> str:

@@ -90,7 +90,7 @@ class TabletopScene:
         self.data = mujoco.MjData(m)
         self.qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in ARM_JOINTS])
         self.dadr = np.array([m.jnt_dofadr[m.joint(j).id] for j in ARM_JOINTS])
-        self.act = np.array([m.actuator(f"torque_{j}").id for j in ARM_JOINTS])
+        self.act_ids = np.array([m.actuator(f"torque_{j}").id for j in ARM_JOINTS])
         self.finger_act = m.actuator("fingers").id
         self.finger_q = m.jnt_qposadr[m.joint("finger_joint1").id]
         self.cube_q = m.jnt_qposadr[m.joint("cube_joint").id]
@@ -147,7 +147,7 @@ class TabletopScene:
         for _ in range(n):
             q, qd = d.qpos[self.qadr], d.qvel[self.dadr]
             tau = _KP * (self.q_target - q) - _KD * qd + d.qfrc_bias[self.dadr]
-            d.ctrl[self.act] = np.clip(tau, -self.torque_limits, self.torque_limits)
+            d.ctrl[self.act_ids] = np.clip(tau, -self.torque_limits, self.torque_limits)
             d.ctrl[self.finger_act] = self.gripper
             mujoco.mj_step(m, d)
 
@@ -251,7 +251,7 @@ class PSLPipeline:
 
     def __init__(self, scene: TabletopScene, policy: LocalPolicy | None = None,
                  task: str = "tabletop-pick-place", backend: str = "cached",
-                 timeout: int = S.STAGE_TIMEOUT, seq_cfg: SequencerConfig = SequencerConfig(),
+                 timeout: int = S.STAGE_TIMEOUT, seq_cfg: SequencerConfig | None = None,
                  neural_mp: str | None = None):  # fmt: skip
         self.scene, self.timeout = scene, timeout
         self.policy = policy or ScriptedLocalPolicy()
@@ -259,7 +259,9 @@ class PSLPipeline:
         self.segmenter = P.SimSegmenter(scene.model, scene.OBJECTS)
         scene.reset(0)
         _, down = self._fk(scene.home)
-        self.sequencer = Sequencer(self.segmenter, seq_cfg, down_rot=down, neural_mp=neural_mp)
+        self.sequencer = Sequencer(
+            self.segmenter, seq_cfg or SequencerConfig(), down_rot=down, neural_mp=neural_mp
+        )
         self.grasp, self.place = S.GraspCondition(), S.PlaceCondition()
         self.held: str | None = None
 

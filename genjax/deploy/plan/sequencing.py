@@ -39,7 +39,11 @@ class SequencerConfig:
     collision_voxel: float = 0.025  # m: obstacle spheres from a coarser re-voxelised cloud
     checker: CheckerConfig = CheckerConfig()
     expert: ExpertConfig = ExpertConfig(
-        planner="RRTConnect", time_limit=10.0, max_checks=200_000, seed=7
+        planner="RRTConnect",
+        time_limit=10.0,
+        stop_at_first_solution=True,
+        max_checks=200_000,
+        seed=7,
     )
     ik_tolerance: float = 0.02  # m + rad: larger final IK error fails the stage target
 

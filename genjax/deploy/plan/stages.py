@@ -27,7 +27,7 @@ class GraspCondition:
     min_points: int = 5  # object points inside the finger cage
     min_opening: float = 0.002  # m per finger: below this the fingers closed on nothing
     cage_half: tuple[float, float] = (0.012, 0.03)  # (x, z) half extents of the cage box (m)
-    cage_z: float = 0.045  # cage centre along the hand z axis (finger pads, m)
+    cage_z: float = 0.09  # cage centre along the hand z axis: between the finger pads (m)
 
     def caged(self, obj_points, hand_pos, hand_rot, finger_opening: float) -> bool:
         """Object points [N, 3] (world) inside the box between the finger pads: hand-frame

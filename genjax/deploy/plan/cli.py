@@ -1,0 +1,52 @@
+"""`genjax psl` (delegated from `genjax.deploy.cli.psl_main`).
+
+    genjax psl --task tabletop-pick-place --episodes N [--backend cached|llm] [--seed S]
+               [--neural-mp CKPT] [--timeout 25]
+    genjax psl --show-plan TASK [--backend cached|llm]
+
+Runs the CPU PSL pipeline (plan -> sequence -> scripted local policy per stage) and prints
+JSON with success and stages completed. robosuite tasks are not implemented here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="genjax psl", description="Plan-Seq-Learn on CPU.")
+    p.add_argument("--task", default="tabletop-pick-place", help="task (CPU: tabletop-pick-place)")
+    p.add_argument("--episodes", type=int, default=1, help="episodes to run")
+    p.add_argument("--seed", type=int, default=0, help="first episode seed")
+    p.add_argument("--backend", choices=("cached", "llm"), default="cached",
+                   help="plans: thesis appendix cache, or GENJAX_LLM_* endpoint")  # fmt: skip
+    p.add_argument("--timeout", type=int, default=25, help="steps per stage before timing out")
+    p.add_argument("--neural-mp", default=None, help="Neural MP export/run dir for reaching")
+    p.add_argument("--show-plan", metavar="TASK", help="print the parsed plan of TASK and exit")
+    a = p.parse_args(argv)
+    from genjax.deploy.plan.llm import plan_task
+
+    if a.show_plan:
+        out = plan_task(a.show_plan, backend=a.backend)
+        print(json.dumps({"steps": [[s.target, s.condition] for s in out.steps],
+                          "pruned": [[x.step.target, x.step.condition, x.reason]
+                                     for x in out.pruned]}))  # fmt: skip
+        return 0
+    if a.task != "tabletop-pick-place":
+        p.error(f"--task {a.task!r}: only tabletop-pick-place runs on CPU here "
+                "(robosuite replay is not implemented)")  # fmt: skip
+    from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
+
+    pipe = PSLPipeline(TabletopScene(), task=a.task, backend=a.backend, timeout=a.timeout,
+                       neural_mp=a.neural_mp)  # fmt: skip
+    reports = [pipe.run_episode(a.seed + i) for i in range(a.episodes)]
+    print(json.dumps({
+        "task": a.task, "episodes": a.episodes,
+        "success_rate": sum(r.success for r in reports) / len(reports),
+        "avg_stages_completed": sum(r.stages_completed for r in reports) / len(reports),
+        "num_stages": reports[0].num_stages,
+        "episodes_detail": [{"success": r.success, "stages_completed": r.stages_completed,
+                             "steps": [s.steps for s in r.stages]} for r in reports],
+    }))  # fmt: skip
+    return 0

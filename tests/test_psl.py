@@ -1,0 +1,225 @@
+"""PSL (thesis ch.3) on CPU: plan parsing/pruning, LLM backend against a loopback fake
+endpoint, point-cloud projection and filters (golden cases), stage conditions on constructed
+states, and a full two-stage pick-place episode."""
+
+from __future__ import annotations
+
+import http.server
+import json
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from genjax.deploy.plan import llm, parser, perception, plans, stages
+
+
+# ------------------------------------------------------------------ planning
+def test_parser_accepts_thesis_format_and_prunes():
+    # The appendix's LaTeX quotes and a trailing ")" (as printed for RS-PickPlaceCan).
+    text = '[(``can", ``grasp"), (``bin 1", ``place")])'
+    out = parser.parse_plan(text, scene_objects=("can", "bin 1"))
+    assert out.steps == (plans.PlanStep("can", "grasp"), plans.PlanStep("bin 1", "place"))
+    assert out.pruned == ()
+    text = (
+        "Sure! [('Silver  Nut', 'grasp'), (\u201csilver peg\u201d, \u201cplace\u201d), "
+        "('gold nut', 'levitate'), ('unicorn', 'grasp')]"
+    )
+    out = parser.parse_plan(text, scene_objects=("silver nut", "silver peg", "gold nut"))
+    assert [s.target for s in out.steps] == ["silver nut", "silver peg"]
+    assert [(p.step.target, p.reason) for p in out.pruned] == [
+        ("gold nut", "unknown condition"),
+        ("unicorn", "object not in scene"),
+    ]
+    with pytest.raises(ValueError):
+        parser.parse_plan("I cannot help with that.")
+
+
+def test_cached_plans_cover_the_appendix():
+    assert len(plans.CACHED_PLANS) == 24  # 11 robosuite, 4 MW, 5 kitchen, 3 OS, + ours
+    for name in plans.CACHED_PLANS:
+        out = llm.plan_task(name)
+        assert out.steps and not out.pruned, name
+        assert parser.parse_plan(parser.format_plan(out.steps)).steps == out.steps
+    nut = llm.plan_task("RS-NutAssembly").steps
+    assert [(s.target, s.condition) for s in nut] == [
+        ("silver nut", "grasp"), ("silver peg", "place"),
+        ("gold nut", "grasp"), ("gold peg", "place"),
+    ]  # fmt: skip
+    # Pruning against the scene's objects.
+    out = llm.plan_task("RS-PickPlaceCanBread", scene_objects=("can", "bin 1"))
+    assert len(out.steps) == 2 and {p.step.target for p in out.pruned} == {"bread slice", "bin 4"}
+
+
+class _FakeChat(http.server.BaseHTTPRequestHandler):
+    requests: list = []
+
+    def do_POST(self):  # noqa: N802
+        body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+        _FakeChat.requests.append((self.path, dict(self.headers), body))
+        reply = '[("gold nut", "grasp"), ("gold peg", "place"), ("gold peg", "dance")]'
+        data = json.dumps({"choices": [{"message": {"role": "assistant", "content": reply}}]})
+        self.send_response(200)
+        self.send_header("Content-Type", "application/json")
+        self.end_headers()
+        self.wfile.write(data.encode())
+
+    def log_message(self, *a):
+        pass
+
+
+def test_llm_backend_on_loopback_fake_endpoint():
+    srv = http.server.HTTPServer(("127.0.0.1", 0), _FakeChat)
+    th = threading.Thread(target=srv.serve_forever, daemon=True)
+    th.start()
+    try:
+        env = {
+            llm.ENV_BASE_URL: f"http://127.0.0.1:{srv.server_port}/v1/",
+            llm.ENV_MODEL: "fake-gpt",
+            llm.ENV_API_KEY: "sk-secret-123",
+        }
+        ep = llm.ChatEndpoint.from_env(env)
+        assert "sk-secret-123" not in repr(ep)
+        out = llm.plan_task("RS-NutAssemblySquare", ("gold nut", "gold peg"), "llm", endpoint=ep)
+    finally:
+        srv.shutdown()
+    assert [(s.target, s.condition) for s in out.steps] == [
+        ("gold nut", "grasp"), ("gold peg", "place")]  # fmt: skip
+    assert out.pruned[0].reason == "unknown condition"
+    path, headers, body = _FakeChat.requests[-1]
+    assert path == "/v1/chat/completions"
+    assert headers["Authorization"] == "Bearer sk-secret-123"
+    assert body["temperature"] == 0 and body["model"] == "fake-gpt"
+    prompt = body["messages"][0]["content"]
+    assert prompt.startswith(
+        "Stage termination conditions: (grasp, place, push, open, close, turn)"
+    )
+    assert "The gold nut goes on the gold peg." in prompt
+    with pytest.raises(ValueError):
+        llm.ChatEndpoint.from_env({})
+
+
+# ------------------------------------------------------------------ perception
+def test_intrinsics_and_projection_golden():
+    # fovy 90 deg, 4 x 4 image: f = 2 / tan(45 deg) = 2 px, principal point (1.5, 1.5).
+    k = perception.intrinsics_from_fovy(90.0, 4, 4)
+    np.testing.assert_allclose(k, [[2, 0, 1.5], [0, 2, 1.5], [0, 0, 1]])
+    # MuJoCo camera at (0, 0, 2) with identity xmat looks down world -z onto the plane z = 0:
+    # every pixel's z-depth is 2, pixel (u=3, v=0) maps to x = (3-1.5)/2*2 = 1.5 and (top row
+    # = camera +y) y = +1.5.
+    t = perception.extrinsics_from_pose([0, 0, 2.0], np.eye(3))
+    pts, idx = perception.depth_to_points(np.full((4, 4), 2.0), k, t)
+    np.testing.assert_allclose(pts[:, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(pts[3], [1.5, 1.5, 0.0], atol=1e-12)
+    np.testing.assert_allclose(pts[12], [-1.5, -1.5, 0.0], atol=1e-12)
+    depth = np.full((4, 4), 2.0)
+    depth[0, 0] = np.inf
+    assert len(perception.depth_to_points(depth, k, t)[0]) == 15
+
+
+def test_ray_camera_sees_plane_at_depth():
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><geom name="floor" type="plane" size="2 2 .1"/>'
+        '<body name="box" pos="0.3 0 0.05"><geom type="box" size=".05 .05 .05"/></body>'
+        '<camera name="top" pos="0 0 1.5" fovy="60"/></worldbody></mujoco>'
+    )
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    cam = perception.RayCamera(m, "top", 32, 24)
+    f = cam.render(d)
+    assert np.isclose(f.k[0, 0], 12 / math.tan(math.radians(30)))
+    floor = f.body_ids == 0
+    np.testing.assert_allclose(f.depth[floor], 1.5, atol=1e-9)
+    np.testing.assert_allclose(f.points(floor)[:, 2], 0.0, atol=1e-9)
+    seg = perception.SimSegmenter(m, {"box": ("box",)})
+    top = f.points(seg.segment(f, "box"))
+    # On the box's top face (z = 0.1) or its camera-facing side (x = 0.25).
+    on_top, on_side = np.abs(top[:, 2] - 0.1) < 1e-9, np.abs(top[:, 0] - 0.25) < 1e-9
+    assert len(top) >= 3 and np.all(on_top | on_side) and on_top.any()
+
+
+def test_voxel_downsample_golden():
+    pts = np.array([[0.0, 0, 0], [0.004, 0, 0], [0.001, 0.002, 0], [0.02, 0, 0]])
+    # origin = min - 2.5 mm: x in [-2.5, 2.5) mm is voxel 0 (points 0 and 2: mean (0.5, 1, 0)
+    # mm), 4 mm -> floor(6.5 / 5) = voxel 1, 20 mm -> floor(22.5 / 5) = voxel 4.
+    out = perception.voxel_downsample(pts, 0.005)
+    np.testing.assert_allclose(out, [[0.0005, 0.001, 0], [0.004, 0, 0], [0.02, 0, 0]])
+
+
+def test_statistical_outlier_removal_golden():
+    rng = np.random.default_rng(0)
+    grid = np.stack(np.meshgrid(*[np.arange(5) * 0.01] * 3, indexing="ij"), -1).reshape(-1, 3)
+    pts = np.concatenate([grid, [[1.0, 1.0, 1.0]]])
+    keep = perception.statistical_outlier_mask(pts, 20, 2.0)
+    assert keep[:-1].all() and not keep[-1]
+    # Same numbers by hand (Open3D's rule: mean distance to 20 nearest incl. itself, mean +
+    # 2 sample std).
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    avg = np.sort(d, 1)[:, :20].mean(1)
+    np.testing.assert_array_equal(keep, avg < avg.mean() + 2 * avg.std(ddof=1))
+    noisy = rng.normal(size=(300, 3))
+    k = perception.statistical_outlier_mask(noisy, 20, 1.0)
+    assert 0.7 * 300 < k.sum() < 300
+
+
+# ------------------------------------------------------------------ stage conditions
+def test_grasp_condition():
+    g = stages.GraspCondition()
+    hand_pos, hand_rot = np.array([0.5, 0.0, 0.2]), np.diag([1.0, -1.0, -1.0])  # z down
+    # cube points between the pads: hand-frame z 0.09 -> world z 0.11.
+    cube = np.array([[0.5 + dx, dy, 0.11 + dz] for dx in (-0.01, 0, 0.01)
+                     for dy in (-0.015, 0, 0.015) for dz in (-0.01, 0.01)])  # fmt: skip
+    start = np.array([0.5, 0.0, 0.02])
+    assert g(start, cube.mean(0), cube, hand_pos, hand_rot, 0.02)
+    assert not g(start, cube.mean(0), cube, hand_pos, hand_rot, 0.0)  # closed on nothing
+    assert not g(cube.mean(0) - [0, 0, 0.01], cube.mean(0), cube, hand_pos, hand_rot, 0.02)
+    assert not g(start, cube.mean(0), cube + [0.1, 0, 0], hand_pos, hand_rot, 0.02)  # tossed
+
+
+def test_place_push_open_turn_conditions():
+    p = stages.PlaceCondition(xy_radius=0.05, z_above=(-0.01, 0.06))
+    assert p([0.52, 0.03, 0.02], [0.5, 0.0, 0.0], target_top=0.01)
+    assert not p([0.56, 0.03, 0.02], [0.5, 0.0, 0.0], target_top=0.01)  # 6.7 cm off
+    assert not p([0.5, 0.0, 0.10], [0.5, 0.0, 0.0], target_top=0.01)  # still hovering
+    push = stages.PushCondition(distance=0.05)
+    assert push([0, 0, 0], [0.051, 0.2, 0]) and not push([0, 0, 0], [0.049, 0.0, 0])
+    # Door hinge at the origin about z, handle 0.4 m out: rotated 40 deg -> angle 40 deg.
+    a = math.radians(40)
+    ang = stages.door_angle([0.4 * math.cos(a), 0.4 * math.sin(a), 0.9], [0, 0, 0], [0, 0, 1],
+                            [0.4, 0, 0.9])  # fmt: skip
+    assert abs(ang - a) < 1e-9
+    assert stages.OpenCondition(math.radians(30))(ang)
+    assert not stages.OpenCondition(math.radians(30), close=True)(ang)
+    assert stages.OpenCondition(0.05, close=True)(0.01)
+    # Knob: a bar of points along x (90 deg from vertical z) vs one tilted 20 deg.
+    t = np.linspace(-1, 1, 21)[:, None]
+    bar = t * [0.0, 0.0, 0.03] + np.random.default_rng(0).normal(scale=1e-4, size=(21, 3))
+    assert abs(stages.principal_axis_angle(bar)) < 0.02
+    tilt = t * [0.03 * math.sin(0.35), 0, 0.03 * math.cos(0.35)]
+    assert abs(stages.principal_axis_angle(tilt) - 0.35) < 1e-6
+    assert stages.TurnCondition(math.radians(45))(t * [0.03, 0, 0])
+    assert not stages.TurnCondition(math.radians(45))(tilt)
+    clock = stages.StageClock()
+    assert [clock.tick() for _ in range(25)][-2:] == [False, True] and stages.STAGE_TIMEOUT == 25
+
+
+# ------------------------------------------------------------------ full episode
+@pytest.mark.slow
+def test_two_stage_pick_place_episode_on_cpu():
+    from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
+
+    scene = TabletopScene()
+    pipe = PSLPipeline(scene)
+    assert [(s.target, s.condition) for s in pipe.plan.steps] == [
+        ("red cube", "grasp"), ("green plate", "place")]  # fmt: skip
+    frames = scene.frames()
+    est, _ = pipe.sequencer.estimate(frames, "red cube")
+    assert np.linalg.norm(est[:2] - scene.true_pos("red cube")[:2]) < 0.015
+    results = [pipe.run_episode(seed) for seed in range(2)]
+    for r in results:
+        assert r.success, r
+        assert r.stages_completed == 2
+        assert all(s.steps < stages.STAGE_TIMEOUT for s in r.stages), r

@@ -133,7 +133,9 @@ def test_domain_randomization_fields_per_world():
     assert np.all((mass >= 0.8 * m.body_mass[obj] - 1e-6) & (mass <= 1.2 * m.body_mass[obj] + 1e-6))
     pad = m.geom("left_finger_pad1").id
     f = np.asarray(model.geom_friction[:, pad, 0])
-    assert np.all((f >= 0.8) & (f <= 1.2)) and len(np.unique(f)) == 5
+    from envs_mjx.robots.panda.model import PAD_FRICTION
+
+    assert np.all((f >= 0.8 * PAD_FRICTION) & (f <= 1.2 * PAD_FRICTION)) and len(np.unique(f)) == 5
     assert axes.body_mass == 0 and axes.geom_friction == 0 and axes.geom_size is None
     # The batched model steps under vmap with these in_axes.
     d = mjx.make_data(env.mjx_model)

@@ -144,7 +144,10 @@ def test_hundred_distinct_objects_in_one_batch():
     )
     err = np.abs(z - objset.rest_height[ids])
     assert np.all(err[flat[ids]] < 3e-3)
-    assert len(np.unique(np.round(z[:100], 4))) >= 90
+    # Each world rests at its own object's height, far closer than under any other
+    # assignment of the 100 objects to worlds (a shuffled table).
+    shuffled = np.abs(z - objset.rest_height[np.random.default_rng(0).permutation(ids)])
+    assert np.median(err) < 0.2 * np.median(shuffled), (np.median(err), np.median(shuffled))
 
 
 @pytest.mark.slow

@@ -76,7 +76,7 @@ def test_good_and_colliding_paths(scene):
     # Stopping 0.1 rad short of the goal: no collision but ~3 cm off -> not a success.
     short = evaluate_path(problem, np.stack([HOME, _q(0.4)]), checker, tcp, cfg)
     assert not short["collision"] and not short["reached_goal"] and not short["success"]
-    assert 0.02 < short["position_error_m"] < 0.04
+    assert 0.02 < short["position_error_m"] < 0.05  # 0.1 rad of joint 1 at ~0.4 m reach (either Franka)
     # Leaving the joint limits (joint 4 above its -0.0698 rad upper limit) fails.
     q = _q(0.25)
     q[3] = 0.1

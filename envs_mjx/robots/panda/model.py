@@ -192,7 +192,8 @@ def _normalise(spec: mujoco.MjSpec, source: str) -> mujoco.MjSpec:
             body.add_geom(name=f"{side}_pad{i}", type=mujoco.mjtGeom.mjGEOM_BOX, group=3,
                           size=pad["size"], pos=pos, quat=pad["quat"],
                           friction=[PAD_FRICTION, 0.005, 0.0001], solref=[0.01, 1.0],
-                          solimp=[0.99, 0.995, 0.01, 0.5, 2.0], condim=3)
+                          solimp=[0.99, 0.995, 0.01, 0.5, 2.0], condim=3,
+                          margin=0.0, gap=0.0)  # not the source's class default (MJX: box-mesh)
         joint.damping, joint.armature = [10.0, 0.0, 0.0], 0.0
         joint.range = [0.0, FINGER_MAX]
 

@@ -69,6 +69,29 @@ def test_fk_and_jacobian_match_mujoco(source):
         np.testing.assert_allclose(jac, np.vstack([jp, jr])[:, :7], atol=5e-6)
 
 
+def test_sources_agree_on_joint_angles():
+    """A joint vector means the same pose for both sources (the PyPI Franka's link6/link7
+    frames are turned back to menagerie's), and both have Franka's joint limits."""
+    if not HAVE_MENAGERIE:
+        pytest.skip("no menagerie copy here")
+    ms = {s: _model(s) for s in ("menagerie", "gymnasium_robotics")}
+    np.testing.assert_allclose(ms["gymnasium_robotics"].jnt_range[:7], ms["menagerie"].jnt_range[:7])
+    np.testing.assert_allclose(ms["menagerie"].jnt_range[5], [-0.0175, 3.7525])
+    kin = PandaKinematics.from_model(ms["menagerie"])
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        q = rng.uniform(kin.lower, kin.upper)
+        poses = []
+        for m in ms.values():
+            d = mujoco.MjData(m)
+            d.qpos[:7] = q
+            mujoco.mj_kinematics(m, d)
+            poses.append((d.site("gripper").xpos.copy(), d.site("gripper").xmat.copy(),
+                          d.body("left_finger").xpos.copy()))
+        for a, b in zip(*poses, strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+
+
 def test_rotation_helpers_golden():
     # 90 deg about z: R = [[0,-1,0],[1,0,0],[0,0,1]], q = (cos45, 0, 0, sin45).
     r = axis_angle_to_mat(jnp.array([0.0, 0.0, np.pi / 2]))

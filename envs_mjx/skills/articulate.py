@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs_mjx.core.cache import model_fingerprint
 from envs_mjx.core.config import ConfigError, field
 from envs_mjx.core.env import State
 from envs_mjx.registry import register
@@ -198,6 +199,7 @@ class ArticulateEnv(ArticulatedSkillEnv):
             _hash_file(
                 "articulated_starts",
                 [
+                    np.frombuffer(model_fingerprint(self.mj_model), np.uint8),
                     np.asarray(self._grasp_pos),
                     np.asarray(self._grasp_rot),
                     self.handle.name,

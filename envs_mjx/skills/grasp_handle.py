@@ -41,6 +41,7 @@ from envs_mjx.assets.articulated import (
     sample_handle_grasps,
     sample_placement,
 )
+from envs_mjx.core.cache import cache_root, model_fingerprint
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
 from envs_mjx.registry import register
@@ -183,8 +184,7 @@ def _hash_file(tag: str, parts) -> str:
         h.update(
             np.ascontiguousarray(p).tobytes() if isinstance(p, np.ndarray) else repr(p).encode()
         )
-    root = os.environ.get("GENJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "genjax"))
-    return os.path.join(root, tag, h.hexdigest()[:32])
+    return os.path.join(cache_root(), tag, h.hexdigest()[:32])
 
 
 def _save_npz_atomic(path: str, **arrays) -> None:
@@ -363,6 +363,7 @@ class ArticulatedSkillEnv(Env):
             _hash_file(
                 "handle_grasp_checks",
                 [
+                    np.frombuffer(model_fingerprint(self.mj_model), np.uint8),
                     np.asarray(pos, np.float32),
                     np.asarray(rot, np.float32),
                     self.handle.name,

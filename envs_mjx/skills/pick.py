@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from envs_mjx.core.cache import cache_root, model_fingerprint
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
 from envs_mjx.registry import register
@@ -462,13 +463,13 @@ class PickEnv(Env):
         for part in getattr(self.asset, "parts", ()):
             h.update(repr((part.type, np.round(np.asarray(part.size), 6).tolist(),
                            None if part.vertices is None else np.asarray(part.vertices).round(6).tolist())).encode())
+        h.update(model_fingerprint(self.mj_model))  # robot source, limits, friction, solver
         h.update(repr((self.scene.source.name, cfg.ctrl_dt, cfg.n_substeps, cfg.close_steps, cfg.lift_steps,
                        cfg.lift_height, cfg.success_height, cfg.kp, cfg.kd, cfg.solver_iterations,
                        cfg.ls_iterations, cfg.max_contact_points, cfg.max_geom_pairs, cfg.impl,
                        cfg.grasp_check_trials, cfg.grasp_check_pos_noise, cfg.grasp_check_rot_noise,
                        cfg.object_x, cfg.object_y, PAD_FRICTION, mujoco.__version__, 2)).encode())
-        root = os.environ.get("GENJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "genjax"))
-        path = os.path.join(root, "grasp_checks", h.hexdigest()[:32] + ".npy")
+        path = os.path.join(cache_root(), "grasp_checks", h.hexdigest()[:32] + ".npy")
         if os.path.exists(path):
             ok = np.load(path, allow_pickle=False)
             if ok.shape == (len(pos),):
@@ -670,14 +671,9 @@ def _home_q(kin: PandaKinematics) -> np.ndarray:
     """Joint posture whose TCP matches menagerie's home (0.554, 0, 0.525), pointing down."""
     target_p = jnp.array([0.5545, 0.0, 0.5245])
     target_r = jnp.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-    best, best_err = None, np.inf
-    for seed in (MENAGERIE_HOME, MENAGERIE_HOME + np.array([0, 0, 0, 0, 0, -1.5708, 0]),
-                 MENAGERIE_HOME + np.array([0, 0, 0, 0, 0, -1.5708, -0.7854])):
-        q, err = jax.jit(kin.ik, static_argnames=("iters",))(
-            jnp.asarray(kin.clip(seed), jnp.float32), target_p, target_r, iters=100)
-        if float(err) < best_err:
-            best, best_err = np.asarray(q), float(err)
-    return best
+    q, _ = jax.jit(kin.ik, static_argnames=("iters",))(
+        jnp.asarray(kin.clip(MENAGERIE_HOME), jnp.float32), target_p, target_r, iters=100)
+    return np.asarray(q)
 
 
 def _default_asset(cfg: PickConfig):

@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from envs_mjx.core.cache import cache_root, model_fingerprint
 from envs_mjx.core.config import ConfigError, field
 from envs_mjx.core.env import State
 from envs_mjx.registry import register
@@ -178,6 +179,7 @@ class PlaceEnv(PickEnv):
         h.update(np.ascontiguousarray(np.asarray(self._grasp_pos), np.float32).tobytes())
         h.update(np.ascontiguousarray(np.asarray(self._grasp_rot), np.float32).tobytes())
         h.update(np.ascontiguousarray(np.asarray(self._keypoints), np.float32).tobytes())
+        h.update(model_fingerprint(self.mj_model))
         h.update(
             repr(
                 (
@@ -195,10 +197,7 @@ class PlaceEnv(PickEnv):
 
     def _init_start_states(self):
         cfg = self.config
-        root = os.environ.get(
-            "GENJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "genjax")
-        )
-        path = os.path.join(root, "place_starts", self._start_key() + ".npz")
+        path = os.path.join(cache_root(), "place_starts", self._start_key() + ".npz")
         names = ("qpos", "qvel", "target_pos", "target_quat", "grasp_pos", "grasp_rot", "oid")
         out = None
         if os.path.exists(path):

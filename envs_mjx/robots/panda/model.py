@@ -12,8 +12,9 @@ MJX-friendly collision set (a hand capsule and two box pads per finger, menageri
 `mjx_panda` primitives; no link meshes collide, which MJX `impl="jax"` could not even compile
 at speed), torque motors on the arm joints (the task-space impedance controller lives in JAX,
 `envs_mjx.robots.panda.controller`), one coupled position actuator for the fingers, and the
-menagerie joint damping/armature. Kinematic frames differ between the two sources (joint-7
-offset); all code derives kinematics from the compiled model, never from constants.
+menagerie joint damping/armature. The PyPI model's link6/link7 frames are turned back to
+menagerie's and its joint limits set to Franka's, so a joint vector means the same pose for
+both sources (FK agrees to 1e-15 m); code still derives kinematics from the compiled model.
 """
 
 from __future__ import annotations
@@ -37,6 +38,12 @@ LINKS = tuple(f"link{i}" for i in range(8))
 TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 #: Menagerie's home keyframe for the arm (rad).
 MENAGERIE_HOME = np.array([0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853])
+#: Franka joint limits (rad), as in menagerie and Franka's datasheet.
+_FRANKA_LIMITS = {
+    "joint1": (-2.8973, 2.8973), "joint2": (-1.7628, 1.7628), "joint3": (-2.8973, 2.8973),
+    "joint4": (-3.0718, -0.0698), "joint5": (-2.8973, 2.8973), "joint6": (-0.0175, 3.7525),
+    "joint7": (-2.8973, 2.8973),
+}
 #: Max finger opening per finger (m); the hand opens to 2x this.
 FINGER_MAX = 0.04
 #: Sliding friction of the finger pads (rubber-like). Measured with a scripted close + lift of
@@ -135,6 +142,19 @@ def _load_gymnasium_spec(d: pathlib.Path) -> mujoco.MjSpec:
         j.name = n
     for s in list(spec.sites):
         spec.delete(s)
+    # Its link6/link7 frames are menagerie's turned about the joint axis (euler z 1.57 and
+    # 0.7854), so the same joint angles meant different poses and the joint-6/7 limits were
+    # shifted. Turning the body frames back (children, geoms and inertia are expressed in them
+    # and stay physically where they were) and restoring the Franka limits makes q mean the
+    # same pose for both sources.
+    for b in spec.bodies:
+        if b.name in ("link6", "link7"):
+            b.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT
+            b.quat = [0.7071068, 0.7071068, 0.0, 0.0]
+    for j in spec.joints:
+        lim = _FRANKA_LIMITS.get(j.name.replace("robot:panda0_", ""))
+        if lim is not None:
+            j.range = list(lim)
     # Its link inertia comes from (mesh) collision geoms that we replace: freeze it first.
     m0 = spec.compile()
     for b in spec.bodies:

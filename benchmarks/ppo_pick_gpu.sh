@@ -10,8 +10,10 @@ export JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla JAX_PERSISTENT_CACHE_MIN_COMPIL
 export PYTHONUNBUFFERED=1
 ( while sleep 20; do cp $RUN/metrics.jsonl $RUN/config.json $OUT/ 2>/dev/null; done ) &
 START=$(date +%s)
+# Training stops itself EVAL_S before the call limit so the final evaluation + checkpoint run.
+EVAL_S=${EVAL_S:-240}
 timeout $SECS python3 -m genjax.cli train pick --preset full --num-envs $NE --updates $UPD \
-  --out $RUN $RESUME "$@" 2>&1 | grep -v -i "warn" | tr '\r' '\n' | grep -v "it/s\]$" | tail -40
+  --out $RUN $RESUME --ppo.max_seconds $(( SECS - EVAL_S )) "$@" 2>&1 | grep -v -i "warn" | tr '\r' '\n' | grep -v "it/s\]$" | tail -40
 echo "call wall $(( $(date +%s) - START )) s, resume='$RESUME'"
 cp $RUN/metrics.jsonl $RUN/config.json $RUN/eval.json $RUN/curve.png $OUT/ 2>/dev/null
 ls $RUN $RUN/checkpoints 2>/dev/null | head -20

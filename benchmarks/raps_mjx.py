@@ -30,6 +30,8 @@ def run_task(
     updates: int | None,
     export: str | None,
     seed: int = 0,
+    seconds: float = 0.0,
+    on_progress=None,
 ) -> dict:
     import jax
 
@@ -44,6 +46,8 @@ def run_task(
     if updates:
         ppo["num_updates"] = updates
     ppo["seed"] = seed
+    if seconds:
+        ppo["max_seconds"] = seconds
     raps = RapsConfig(**preset["raps"])
     env = RapsWrapper(envs_mjx.make(task, **preset["env"]), raps)
     cfg = apply_overrides(PPOConfig(), ppo)
@@ -60,6 +64,8 @@ def run_task(
             "eval_success_rate": m.get("eval/success_rate"),
         }
         curve.append(rec)
+        if on_progress is not None:
+            on_progress(task, curve)
         print(
             f"[{task}] {rec['wall_s']:7.1f}s steps={env_steps} success={rec['success_rate']} "
             f"reward={rec['reward']} eval={rec['eval_success_rate']}",
@@ -104,22 +110,43 @@ def main(argv=None) -> int:
     p.add_argument("--num-envs", type=int, default=0)
     p.add_argument("--updates", type=int, default=0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seconds-per-task",
+        type=float,
+        default=0.0,
+        help="wall-clock budget per task (PPO max_seconds, compile included); 0 = none",
+    )
     p.add_argument("--export", default=None, help="export the final policies under this dir")
     p.add_argument("--json", default=None, help="write results here (atomically)")
     a = p.parse_args(argv)
     from experiments.raps import EXPERIMENTS
 
     out = {"benchmark": "raps_mjx", "preset": "small" if a.small else "full", "tasks": []}
+
+    def write(partial: dict | None = None) -> None:
+        if not a.json:
+            return
+        doc = dict(out, tasks=out["tasks"] + ([partial] if partial else []))
+        tmp = f"{a.json}.tmp{os.getpid()}"
+        with open(tmp, "w") as f:
+            json.dump(doc, f, indent=2, default=str)
+        os.replace(tmp, a.json)
+
     for task in a.tasks.split(","):
         preset = EXPERIMENTS[task].presets()["small" if a.small else "full"]
         out["tasks"].append(
-            run_task(task, preset, a.num_envs or None, a.updates or None, a.export, a.seed)
+            run_task(
+                task,
+                preset,
+                a.num_envs or None,
+                a.updates or None,
+                a.export,
+                a.seed,
+                a.seconds_per_task,
+                on_progress=lambda t, c: write({"task": t, "partial": True, "curve": c}),
+            )
         )
-        if a.json:
-            tmp = f"{a.json}.tmp{os.getpid()}"
-            with open(tmp, "w") as f:
-                json.dump(out, f, indent=2, default=str)
-            os.replace(tmp, a.json)
+        write()
     return 0
 
 

@@ -7,6 +7,8 @@ Other PPO tests import this module (pytest puts `tests/` on `sys.path`).
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import pytest
@@ -151,3 +153,28 @@ def test_cross_field_config_error():
 
     with pytest.raises(ConfigError, match=r"^minibatch_size:"):
         train(PointMass(), small_config(minibatch_size=300))
+
+
+def test_max_seconds_stops_early_and_still_evaluates(tmp_path):
+    """A wall-clock budget ends training after the call that crosses it; that call gets the
+    final evaluation and checkpoint, and the run can be resumed to the full length."""
+    from genjax.checkpoint import restore_latest
+    from genjax.rl.ppo import train
+
+    history = []
+    config = small_config(
+        num_updates=400,
+        updates_per_call=2,
+        num_eval_episodes=16,
+        checkpoint_every=1000,
+        max_seconds=1e-3,
+    )
+    result = train(PointMass(), config, lambda s, m: history.append(m), str(tmp_path))
+    assert len(history) == 1 and history[0]["update"] == 2.0  # one call, not 200
+    assert "eval/success_rate" in result.metrics and result.metrics["eval/num_episodes"] == 16
+    step, _, _ = restore_latest(str(tmp_path))
+    assert step == 2
+    more = []
+    config = dataclasses.replace(config, num_updates=4, max_seconds=0.0)
+    train(PointMass(), config, lambda s, m: more.append(m["update"]), str(tmp_path), resume=True)
+    assert more == [4.0]

@@ -126,6 +126,13 @@ class PPOConfig:
         "off: resumed runs start fresh episodes)",
     )
     keep_checkpoints: int = field(3, doc="how many recent checkpoints to keep", low=1)
+    max_seconds: float = field(
+        0.0,
+        doc="wall-clock budget: stop after the jitted call that reaches this many seconds "
+        "since train() began (compile included), then run the final evaluation and "
+        "checkpoint as at the last update; 0 = no limit",
+        low=0.0,
+    )
 
     def updates_total(self) -> int:
         """The number of updates this config trains for."""
@@ -452,6 +459,7 @@ def train(
     Returns:
       `TrainResult(make_policy, params, metrics, networks, state)`.
     """
+    t_train = time.perf_counter()
     config = validate(PPOConfig() if config is None else config)
     mesh = _mesh(config)
     n_dev = mesh.devices.size
@@ -575,6 +583,10 @@ def train(
         m, tallies = jax.device_get((m, tallies))
         dt = time.perf_counter() - t0
         prev, update = update, update + k
+        # The wall-clock budget makes this call the last one: evaluate and checkpoint now.
+        last = update == num_updates or bool(
+            config.max_seconds and time.perf_counter() - t_train >= config.max_seconds
+        )
         last_episode.update(_episode_metrics(tallies))
         metrics = {name: float(v) for name, v in m.items()}
         metrics.update(last_episode)
@@ -588,19 +600,19 @@ def train(
             }
         )
         if evaluator is not None and (
-            update == num_updates
-            or (config.eval_every and update // config.eval_every > prev // config.eval_every)
+            last or (config.eval_every and update // config.eval_every > prev // config.eval_every)
         ):
             metrics.update(
                 evaluator((ts.obs_stats, ts.params["policy"]), jax.random.fold_in(k_eval, update))
             )
         if ckpt is not None and (
-            update == num_updates
-            or update // config.checkpoint_every > prev // config.checkpoint_every
+            last or update // config.checkpoint_every > prev // config.checkpoint_every
         ):
             save(update)
         if progress_fn is not None:
             progress_fn(update * steps_per_update, metrics)
+        if last:
+            break
 
     if ckpt is not None:
         if ckpt.latest_step() != update:
@@ -628,9 +640,12 @@ def restore_policy(checkpoint_dir: str, env: Env, config: PPOConfig) -> TrainRes
     if not config.normalize_observations:
         net_config = dataclasses.replace(net_config, obs_clip=math.inf)
     networks = make_ppo_networks(int(env.observation_size), int(env.action_size), net_config)
-    ts, _, _ = _init_state(jax.random.PRNGKey(0), networks=networks,
-                           optimizer=make_optimizer(config),
-                           config=dataclasses.replace(config, num_envs=1))
+    ts, _, _ = _init_state(
+        jax.random.PRNGKey(0),
+        networks=networks,
+        optimizer=make_optimizer(config),
+        config=dataclasses.replace(config, num_envs=1),
+    )
     leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path((ts,))
     leaves = []
     for path, leaf in leaves_with_path:

@@ -22,13 +22,15 @@ import time
 from typing import Any
 
 
-def _split_field_flags(argv: list[str]) -> tuple[list[str], dict[str, str], dict[str, str]]:
-    """Pulls `--env.X V` / `--env.X=V` and `--ppo.X V` out of argv."""
-    rest, env, ppo = [], {}, {}
+def _split_field_flags(
+    argv: list[str], groups: tuple[str, ...] = ("env", "ppo")
+) -> tuple[Any, ...]:
+    """Pulls `--G.X V` / `--G.X=V` out of argv for each G in `groups`: (rest, {X: V} per group)."""
+    rest, over = [], [{} for _ in groups]
     i = 0
     while i < len(argv):
         a = argv[i]
-        for prefix, dst in (("--env.", env), ("--ppo.", ppo)):
+        for prefix, dst in zip([f"--{g}." for g in groups], over, strict=True):
             if a.startswith(prefix):
                 body = a[len(prefix) :]
                 if "=" in body:
@@ -43,7 +45,7 @@ def _split_field_flags(argv: list[str]) -> tuple[list[str], dict[str, str], dict
         else:
             rest.append(a)
         i += 1
-    return rest, env, ppo
+    return (rest, *over)
 
 
 def _fields_help(title: str, cls: type, prefix: str) -> str:

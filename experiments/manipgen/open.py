@@ -10,48 +10,24 @@ from __future__ import annotations
 
 from typing import Any
 
+from experiments.manipgen._common import ppo_presets
+
 ENV = "open"
 
 
 def presets() -> dict[str, dict[str, dict[str, Any]]]:
     """{preset: {"env": env overrides, "ppo": PPOConfig overrides}}."""
-    return {
-        "full": {
-            "env": {
-                "grasp_candidates": 2500,
-                "num_grasps": 128,
-                "start_candidates": 4096,
-                "num_start_states": 2048,
-            },
-            "ppo": {
-                "num_envs": 8192,
-                "unroll_length": 32,
-                "num_epochs": 5,
-                "minibatch_size": 16384,
-                "num_updates": 500,
-                "updates_per_call": 5,
-                "checkpoint_every": 25,
-                "num_eval_episodes": 1024,
-                "eval_every": 50,
-            },
+    return ppo_presets(
+        full_env={
+            "grasp_candidates": 2500,
+            "num_grasps": 128,
+            "start_candidates": 4096,
+            "num_start_states": 2048,
         },
-        "quick": {
-            "env": {
-                "grasp_candidates": 64,
-                "num_grasps": 32,
-                "start_candidates": 64,
-                "num_start_states": 32,
-            },
-            "ppo": {
-                "num_envs": 64,
-                "unroll_length": 32,
-                "num_epochs": 5,
-                "minibatch_size": 1024,
-                "num_updates": 40,
-                "updates_per_call": 4,
-                "checkpoint_every": 8,
-                "num_eval_episodes": 32,
-                "eval_every": 0,
-            },
+        quick_env={
+            "grasp_candidates": 64,
+            "num_grasps": 32,
+            "start_candidates": 64,
+            "num_start_states": 32,
         },
-    }
+    )

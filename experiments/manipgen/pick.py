@@ -10,26 +10,11 @@ from __future__ import annotations
 
 from typing import Any
 
+from experiments.manipgen._common import ppo_presets
+
 ENV = "pick"
 
 
 def presets() -> dict[str, dict[str, dict[str, Any]]]:
     """{preset: {"env": env overrides, "ppo": PPOConfig overrides}}."""
-    return {
-        "full": {
-            "env": {},
-            "ppo": {
-                "num_envs": 8192, "unroll_length": 32, "num_epochs": 5, "minibatch_size": 16384,
-                "num_updates": 500, "updates_per_call": 5, "checkpoint_every": 25,
-                "num_eval_episodes": 1024, "eval_every": 50,
-            },
-        },
-        "quick": {
-            "env": {"num_clutter": 0, "num_obstacles": 0},
-            "ppo": {
-                "num_envs": 64, "unroll_length": 32, "num_epochs": 5, "minibatch_size": 1024,
-                "num_updates": 40, "updates_per_call": 4, "checkpoint_every": 8,
-                "num_eval_episodes": 32, "eval_every": 0,
-            },
-        },
-    }
+    return ppo_presets(full_env={}, quick_env={"num_clutter": 0, "num_obstacles": 0})

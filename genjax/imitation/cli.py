@@ -15,28 +15,7 @@ import os
 import sys
 import time
 
-
-def _split(argv: list[str]) -> tuple[list[str], dict[str, str], dict[str, str]]:
-    rest, env, dag = [], {}, {}
-    i = 0
-    while i < len(argv):
-        a = argv[i]
-        for prefix, dst in (("--env.", env), ("--dagger.", dag)):
-            if a.startswith(prefix):
-                body = a[len(prefix) :]
-                if "=" in body:
-                    k, v = body.split("=", 1)
-                else:
-                    if i + 1 >= len(argv):
-                        raise SystemExit(f"error: {a}: missing value")
-                    k, v = body, argv[i + 1]
-                    i += 1
-                dst[k.replace("-", "_")] = v
-                break
-        else:
-            rest.append(a)
-        i += 1
-    return rest, env, dag
+from genjax.cli import _split_field_flags
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -62,7 +41,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str]) -> int:
     from envs_mjx.core.config import ConfigError
 
-    argv, env_over, dag_over = _split(list(argv))
+    argv, env_over, dag_over = _split_field_flags(list(argv), ("env", "dagger"))
     p = _parser()
     if "-h" in argv or "--help" in argv:
         from envs_mjx.core.config import help_lines

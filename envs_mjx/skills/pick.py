@@ -105,6 +105,8 @@ class PickConfig:
     obstacle_prob: float = field(0.7, doc="probability each obstacle is present", low=0.0, high=1.0)
     obstacle_dist: tuple[float, ...] = field((0.12, 0.25), doc="obstacle distance from the object (m)")
     close_steps: int = field(40, doc="scripted gripper-closing steps after the episode", low=0)
+    close_ramp_steps: int = field(10, doc="the scripted close ramps the finger command from open to 0 over this many steps "
+                                  "(0 = step command; a step slams the pads into wide objects and squeezes them out)", low=0)
     lift_steps: int = field(60, doc="scripted lifting steps after closing", low=1)
     lift_height: float = field(0.3, doc="scripted lift height (m)", low=0.0)
     success_height: float = field(0.05, doc="lift (m) that counts as success", low=0.0)
@@ -468,7 +470,7 @@ class PickEnv(Env):
                        cfg.lift_height, cfg.success_height, cfg.kp, cfg.kd, cfg.solver_iterations,
                        cfg.ls_iterations, cfg.max_contact_points, cfg.max_geom_pairs, cfg.impl,
                        cfg.grasp_check_trials, cfg.grasp_check_pos_noise, cfg.grasp_check_rot_noise,
-                       cfg.object_x, cfg.object_y, PAD_FRICTION, mujoco.__version__, 2)).encode())
+                       cfg.object_x, cfg.object_y, PAD_FRICTION, cfg.close_ramp_steps, mujoco.__version__, 2)).encode())
         path = os.path.join(cache_root(), "grasp_checks", h.hexdigest()[:32] + ".npy")
         if os.path.exists(path):
             ok = np.load(path, allow_pickle=False)
@@ -641,7 +643,9 @@ class PickEnv(Env):
             # Close while holding the pose, then lift linearly; one scan = one mjx.step trace.
             frac = jnp.clip((i - n_close + 1.0) / cfg.lift_steps, 0.0, 1.0)
             tp = p0 + jnp.array([0.0, 0.0, cfg.lift_height]) * frac
-            return self._physics(d, tp, r0, 0.0), None
+            ramp = max(cfg.close_ramp_steps, 1)
+            finger = self._finger_open * jnp.clip(1.0 - (i + 1.0) / ramp, 0.0, 1.0)
+            return self._physics(d, tp, r0, finger), None
 
         steps = jnp.arange(n_close + cfg.lift_steps, dtype=jnp.float32)
         data, _ = jax.lax.scan(scripted, data, steps)

@@ -7,7 +7,7 @@ Both speak the RAPS low-level protocol of `envs_mjx.raps`: action float32 [7] =
 controller`), gripper +1 open / -1 closed; `ee_pose(state)` gives the TCP pose. Scene: the
 shared table-top (`envs_mjx.skills._tabletop`). Lift: a 4 cm cube near (0.5, 0); success =
 cube 4 cm above its rest height. Door: a cuboid panel on a vertical hinge (carried by a mocap
-base so its pose is per-world traced state) with a vertical bar handle on stand-offs; it
+base so its pose is per-world traced state) with a horizontal bar handle on stand-offs; it
 opens towards the robot; success = hinge angle > 0.3 rad. Reward = success (sparse) plus,
 with `dense_reward`, robosuite-style reaching/grasping/progress terms, times `reward_scale`.
 Observation (world frame): TCP pos (3), TCP quat (4), finger joints (2), then per task —
@@ -33,7 +33,7 @@ from envs_mjx.robots.panda.kinematics import PandaKinematics, mat_to_quat
 from envs_mjx.robots.panda.model import FINGER_MAX, MENAGERIE_HOME
 from envs_mjx.skills import _tabletop as tt
 
-#: TCP pointing straight down, fingers closing along world y (menagerie home orientation).
+#: TCP pointing straight down, fingers closing along world x (menagerie home orientation).
 _DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], np.float32)
 
 
@@ -275,7 +275,8 @@ class RapsLiftEnv(_PandaTask):
         pos, _ = self._cube(data)
         d = jnp.linalg.norm(pos - tcp_pos)
         gap = jnp.sum(data.qpos[self._finger_qadr])
-        held = (d < 0.03) & (gap > 1.5 * self.HALF) & (gap < 2.4 * self.HALF)
+        # finger joints sum to 0.021-0.032 m on the 4 cm cube (pads), ~0 when closed empty
+        held = (d < 0.03) & (gap > 0.5 * self.HALF) & (gap < 1.8 * self.HALF)
         lifted = pos[2] - (self.HALF + 0.001)
         return {
             "reach": 1.0 - jnp.tanh(10.0 * d),
@@ -291,6 +292,8 @@ class RapsDoorEnv(_PandaTask):
     PANEL = (0.01, 0.15, 0.12)  # half sizes (x thickness, y width, z height)
     HANDLE_Y = 0.24  # handle bar distance from the hinge along the panel (m)
     STANDOFF = 0.07  # handle bar distance from the panel face (m)
+    BAR_HALF = 0.05  # handle bar half length (m)
+    HANDLE_Z = 0.23  # bar height (m): the hand (7 cm half length in x) clears the panel top
     BASE = (0.68, -0.12)  # nominal hinge xy
 
     def _add_objects(self, spec):
@@ -314,22 +317,24 @@ class RapsDoorEnv(_PandaTask):
                 density=300.0,
                 rgba=[0.6, 0.4, 0.2, 1.0],
             ),
+            # Horizontal bar (capsule axis along the panel, local y) at the stand-off tips.
             door.add_geom(
                 name="door_handle",
                 type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                size=[0.012, 0.05, 0.0],
-                pos=[-self.STANDOFF, self.HANDLE_Y, 0.17],
+                size=[0.012, self.BAR_HALF, 0.0],
+                pos=[-self.STANDOFF - px, self.HANDLE_Y, self.HANDLE_Z],
+                quat=[np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0],
                 density=300.0,
                 rgba=[0.8, 0.8, 0.8, 1.0],
             ),
         ]
-        for z in (0.13, 0.21):
+        for dy in (-self.BAR_HALF + 0.008, self.BAR_HALF - 0.008):
             geoms.append(
                 door.add_geom(
-                    name=f"door_standoff{int(z * 100)}",
+                    name=f"door_standoff{'l' if dy < 0 else 'r'}",
                     type=mujoco.mjtGeom.mjGEOM_BOX,
                     size=[self.STANDOFF / 2, 0.008, 0.008],
-                    pos=[-self.STANDOFF / 2 - px, self.HANDLE_Y, z],
+                    pos=[-self.STANDOFF / 2 - px, self.HANDLE_Y + dy, self.HANDLE_Z],
                     density=300.0,
                     rgba=[0.8, 0.8, 0.8, 1.0],
                 )
@@ -355,7 +360,7 @@ class RapsDoorEnv(_PandaTask):
         local = jnp.array([-self.STANDOFF - self.PANEL[0], self.HANDLE_Y])
         c, s = jnp.cos(th), jnp.sin(th)
         xy = base[:2] + jnp.array([c * local[0] - s * local[1], s * local[0] + c * local[1]])
-        return jnp.array([xy[0], xy[1], 0.17])
+        return jnp.array([xy[0], xy[1], self.HANDLE_Z])
 
     def _task_obs(self, data, tcp_pos):
         h = self._handle(data)

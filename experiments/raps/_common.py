@@ -9,9 +9,14 @@ from typing import Any
 from envs_mjx.raps import SUITES
 
 HORIZON = 5
+#: Low-level steps (25 Hz) per primitive where the default 20 is too short: the impedance
+#: controller needs ~25 steps for a 20 cm go-to (at 20 steps it stops 3 cm short, which
+#: misses the door handle). Thesis table: go to pose 40-300 steps vs. grasp 150-200.
+STEPS: dict[str, int] = {"goto_pose": 30}
 RAPS: dict[str, Any] = {
     "primitives": SUITES["robosuite"],
     "horizon": HORIZON,
+    "steps": tuple(STEPS.get(p, 20) for p in SUITES["robosuite"]),
     "default_steps": 20,
     "pos_scale": 0.25,
     "workspace_low": (0.25, -0.35, 0.005),

@@ -5,6 +5,9 @@
 source benchmarks/gpu_setup.sh
 SECS=${1:-540}; NE=${2:-4096}; UPD=${3:-650}; shift 3 || true
 RUN=/tmp/genjax_run
+# A carried host-side cache (grasp checks computed on CPU, `.gcache/`, git-ignored) skips the
+# GPU grasp check at startup; the key hashes the compiled model, so a stale one is not used.
+[ -d .gcache ] && export GENJAX_CACHE=$PWD/.gcache
 RESUME=""; [ -d $RUN/checkpoints ] && RESUME="--resume"
 export JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 export PYTHONUNBUFFERED=1

@@ -336,3 +336,19 @@ def test_cli_train_resume_export_eval_on_shards(tmp_path):
     rep = json.loads(out.read_text())
     assert rep["aggregate"]["num_problems"] == 1 and rep["problems"][0]["found_path"]
     assert rep["tto"]["num_rollouts"] == 4
+
+
+def test_policy_side_imports_without_ompl():
+    """The GPU machine has no OMPL: the policy, its SDF and rollouts must not import it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['ompl'] = None\n"
+        "import genjax.neural_mp.spheres, genjax.neural_mp.rollout, genjax.planning.pointcloud\n"
+        "import genjax.planning as p\n"
+        "try:\n    p.plan\nexcept ImportError:\n    print('lazy-ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "lazy-ok" in out.stdout

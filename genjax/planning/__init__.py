@@ -1,5 +1,10 @@
 """Neural MP data engine: Panda sphere collision checking, OMPL expert, smoothing, relabelling,
-point clouds."""
+point clouds.
+
+The OMPL expert (`plan`, `ExpertConfig`, ...) is imported on first use, so the collision
+checker and point clouds (used by the policy, TTO and evaluation) work without OMPL."""
+
+import importlib
 
 from genjax.planning.collision import (
     PANDA_SPHERES,
@@ -11,7 +16,6 @@ from genjax.planning.collision import (
     sphere_box_distance,
     sphere_sphere_distance,
 )
-from genjax.planning.expert import PLANNERS, ExpertConfig, PlanResult, execute_path, plan
 from genjax.planning.pointcloud import (
     RobotPointSampler,
     sample_obstacle_points,
@@ -46,3 +50,11 @@ __all__ = [
     "sphere_sphere_distance",
     "with_reversed",
 ]
+
+_EXPERT = ("PLANNERS", "ExpertConfig", "PlanResult", "execute_path", "plan")
+
+
+def __getattr__(name: str):
+    if name in _EXPERT:
+        return getattr(importlib.import_module("genjax.planning.expert"), name)
+    raise AttributeError(f"module 'genjax.planning' has no attribute {name!r}")

@@ -105,8 +105,12 @@ class PickConfig:
     obstacle_prob: float = field(0.7, doc="probability each obstacle is present", low=0.0, high=1.0)
     obstacle_dist: tuple[float, ...] = field((0.12, 0.25), doc="obstacle distance from the object (m)")
     close_steps: int = field(40, doc="scripted gripper-closing steps after the episode", low=0)
-    close_ramp_steps: int = field(10, doc="the scripted close ramps the finger command from open to 0 over this many steps "
-                                  "(0 = step command; a step slams the pads into wide objects and squeezes them out)", low=0)
+    # Measured: a 10-step ramp lifts 99.1% of exact pre-grasps in MJX vs 91.2% for the step
+    # command (which squeezes 7 cm grasps out), and admits 55 instead of 37 of the 96 wide
+    # grasp candidates; but full-preset PPO (H200, 4096 worlds) then reached 5% training
+    # success at 34.7M env steps vs 65% at 34M with the step command, so 0 stays the default.
+    close_ramp_steps: int = field(0, doc="the scripted close ramps the finger command from open to 0 over this many steps "
+                                  "(0 = step command, the default PPO was measured with)", low=0)
     lift_steps: int = field(60, doc="scripted lifting steps after closing", low=1)
     lift_height: float = field(0.3, doc="scripted lift height (m)", low=0.0)
     success_height: float = field(0.05, doc="lift (m) that counts as success", low=0.0)

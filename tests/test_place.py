@@ -168,21 +168,49 @@ def test_scripted_place_and_release(place_env):
     assert float(jnp.min(good.reward - 15.0 * good.metrics["success"])) > -5.0
 
 
+def test_start_quotas_split_evenly_over_objects_with_grasps():
+    """num_start_states is split over the objects that have a pre-grasp: 18 over objects
+    {0, 2, 3, 4} (1 has none) -> 5, 5, 4, 4; fewer states than usable objects is an error."""
+    from types import SimpleNamespace
+
+    from envs_mjx.core.config import ConfigError
+    from envs_mjx.skills.place import PlaceConfig, PlaceEnv
+
+    def quotas(n, has):
+        ns = SimpleNamespace(
+            config=PlaceConfig(num_start_states=n), objects=[0] * len(has), has_grasps=np.array(has)
+        )
+        return PlaceEnv._start_quotas(ns).tolist()
+
+    has = [True, False, True, True, True]
+    assert quotas(16, has) == [4, 0, 4, 4, 4]
+    assert quotas(18, has) == [5, 0, 5, 4, 4]
+    with pytest.raises(ConfigError, match="num_start_states"):
+        quotas(3, has)
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(reason="known gap: with num_objects=8 the held start states came from only 2 "
-                   "objects (0 and 2); per-object start-state generation needs per-object retries",
-                   strict=False)
 def test_place_multi_object():
     env = envs_mjx.make(
         "place",
         num_objects=4,
+        object_size_range=(0.05, 0.075),  # all 4 fit the 8 cm gripper (0.06-0.12: 2 do not)
         grasp_check=False,
         grasp_candidates=32,
         num_clutter=0,
         num_obstacles=0,
         num_start_states=16,
     )
+    # Every object gets its even share of held start states (per-object quotas + retries).
+    assert env.has_grasps.all()
     oid = np.asarray(env.start_states["oid"])
-    assert len(np.unique(oid)) >= 3
+    assert np.bincount(oid, minlength=4).tolist() == [4, 4, 4, 4]
+    # Each stored state holds its object in the air: start_lift (- 2 cm slack) over its
+    # picking pose.
+    qpos = np.asarray(env.start_states["qpos"])
+    obj_z = qpos[:, env._obj_qadr + 2]
+    target = np.asarray(env.start_states["target_pos"])
+    assert np.all(obj_z - target[:, 2] > env.config.start_lift - 0.02)
     s0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 8))
     assert np.all(np.isfinite(s0.obs)) and np.all(np.asarray(s0.data.userdata[:, 0]) >= 0)
+    assert len(np.unique(np.asarray(s0.data.userdata[:, 0]))) >= 3

@@ -156,10 +156,10 @@ class ArticulateEnv(ArticulatedSkillEnv):
         )
         p0, rot0, _, _ = self._tcp(data)
 
-        def close(d, _):
-            return self._physics(d, p0, rot0, 0.0), None
+        def close(d, i):
+            return self._physics(d, p0, rot0, self._close_finger(i)), None
 
-        data, _ = jax.lax.scan(close, data, (), cfg.close_steps)
+        data, _ = jax.lax.scan(close, data, jnp.arange(cfg.close_steps, dtype=jnp.float32))
         noise = cfg.noise_scale * jax.random.uniform(
             k[3], (max(cfg.noise_steps, 1), 6), minval=-1.0, maxval=1.0
         )
@@ -215,6 +215,7 @@ class ArticulateEnv(ArticulatedSkillEnv):
                     cfg.noise_steps,
                     cfg.noise_scale,
                     cfg.close_steps,
+                    cfg.close_ramp_steps,
                     cfg.ctrl_dt,
                     cfg.n_substeps,
                     cfg.kp,
@@ -226,7 +227,7 @@ class ArticulateEnv(ArticulatedSkillEnv):
                     cfg.grasp_success_gap,
                     cfg.impl,
                     mujoco.__version__,
-                    1,
+                    2,  # 2: ramped close
                 ],
             )
             + ".npz"

@@ -111,6 +111,12 @@ class ArticulatedSkillConfig:
         (34.0, 34.0, 34.0, 1.4, 1.4, 1.4), doc="task-space damping [6]", low=0.0
     )
     close_steps: int = field(40, doc="scripted gripper-closing steps", low=0)
+    close_ramp_steps: int = field(
+        10,
+        doc="the scripted close ramps the finger command from open to 0 over this many steps "
+        "(0 = step command; a step slams the pads into wide objects and squeezes them out)",
+        low=0,
+    )
     grasp_success_gap: float = field(
         0.005, doc="finger opening (sum of both, m) that means the handle is held", low=0.0
     )
@@ -382,6 +388,7 @@ class ArticulatedSkillEnv(Env):
                     cfg.ctrl_dt,
                     cfg.n_substeps,
                     cfg.close_steps,
+                    cfg.close_ramp_steps,
                     getattr(cfg, "pull_steps", 40),
                     getattr(cfg, "pull_distance", 0.03),
                     cfg.grasp_success_gap,
@@ -393,7 +400,7 @@ class ArticulatedSkillEnv(Env):
                     cfg.max_geom_pairs,
                     cfg.impl,
                     mujoco.__version__,
-                    1,
+                    2,  # 2: ramped close
                 ],
             )
             + ".npy"
@@ -412,15 +419,22 @@ class ArticulatedSkillEnv(Env):
         os.replace(tmp, path)
         return ok
 
+    def _close_finger(self, i) -> jax.Array:
+        """Finger command (m) at scripted-close step i (float32 []): FINGER_MAX ramped
+        linearly to 0 over close_ramp_steps (pick's terminal_phase does the same)."""
+        ramp = max(self.config.close_ramp_steps, 1)
+        return FINGER_MAX * jnp.clip(1.0 - (i + 1.0) / ramp, 0.0, 1.0)
+
     def _scripted_close_pull(self, data, pull_steps: int, pull_distance: float, h_rot0):
-        """Close the gripper holding the TCP pose, then pull along the handle's +x."""
+        """Close the gripper (ramped) holding the TCP pose, then pull along the handle's +x."""
         p0, r0, _, _ = self._tcp(data)
         n_close = self.config.close_steps
         out = h_rot0[:, 0]
 
         def scripted(d, i):
             frac = jnp.clip((i - n_close + 1.0) / pull_steps, 0.0, 1.0)
-            return self._physics(d, p0 + out * pull_distance * frac, r0, 0.0), None
+            target = p0 + out * pull_distance * frac
+            return self._physics(d, target, r0, self._close_finger(i)), None
 
         steps = jnp.arange(n_close + pull_steps, dtype=jnp.float32)
         data, _ = jax.lax.scan(scripted, data, steps)

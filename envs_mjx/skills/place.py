@@ -46,6 +46,7 @@ from envs_mjx.skills import _tabletop as tt
 from envs_mjx.skills.pick import _GRIPPER_KEYPOINTS, PickConfig, PickEnv, _yaw_quat
 
 REWARD_TERMS = ("rest_keypoint", "grasp_offset", "dir_change")
+_START_FIELDS = ("qpos", "qvel", "target_pos", "target_quat", "grasp_pos", "grasp_rot", "oid")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +66,12 @@ class PlaceConfig(PickConfig):
     )
     grasp_weight: float = field(
         3.0, doc="exp(-w d) temperature of the in-hand grasp key-point term (1/m)", low=0.0
+    )
+    close_ramp_steps: int = field(
+        10,
+        doc="the scripted close that makes the start states ramps the finger command to 0 "
+        "over this many steps (measured: 159 vs 149 of 256 box picks held with a step command)",
+        low=0,
     )
     num_start_states: int = field(256, doc="grasped start states generated at construction", low=1)
     start_rounds: int = field(
@@ -189,7 +196,7 @@ class PlaceEnv(PickEnv):
                     dataclasses.astuple(cfg),
                     None if self.objects is None else self.objects.names,
                     mujoco.__version__,
-                    1,
+                    2,  # 2: ramped close, per-object quotas
                 )
             ).encode()
         )
@@ -198,54 +205,89 @@ class PlaceEnv(PickEnv):
     def _init_start_states(self):
         cfg = self.config
         path = os.path.join(cache_root(), "place_starts", self._start_key() + ".npz")
-        names = ("qpos", "qvel", "target_pos", "target_quat", "grasp_pos", "grasp_rot", "oid")
         out = None
         if os.path.exists(path):
             with np.load(path, allow_pickle=False) as z:
-                out = {k: z[k] for k in names}
+                out = {k: z[k] for k in _START_FIELDS}
             if len(out["qpos"]) != cfg.num_start_states:
                 out = None
         if out is None:
-            gen = jax.jit(jax.vmap(self.grasped_start))
-            got = {k: [] for k in names}
-            total = 0
-            for r in range(cfg.start_rounds):
-                keys = jax.random.split(
-                    jax.random.PRNGKey(cfg.object_seed * 1000 + r), 2 * cfg.num_start_states
-                )
-                res = jax.device_get(gen(keys))
-                ok = np.asarray(res["ok"])
-                for k in names:
-                    got[k].append(np.asarray(res[k])[ok])
-                total += int(ok.sum())
-                if total >= cfg.num_start_states:
-                    break
-            if total == 0:
-                raise ValueError(
-                    "num_start_states: no scripted pick held the object; check the grasps "
-                    "(grasp_check) or the object size"
-                )
-            idx = np.arange(cfg.num_start_states) % total  # too few: repeat (logged in the count)
-            out = {k: np.concatenate(v)[idx] for k, v in got.items()}
+            out = self._generate_start_states()
             os.makedirs(os.path.dirname(path), exist_ok=True)
             tmp = f"{path}.tmp{os.getpid()}.npz"
             np.savez(tmp, **out)
             os.replace(tmp, path)
         self.start_states = {k: jnp.asarray(v) for k, v in out.items()}
 
-    def grasped_start(self, key: jax.Array) -> dict:
-        """One pick attempt (unbatched; vmapped at construction): object at a random table
-        pose, TCP at a random kept pre-grasp, scripted close (close_steps), then a linear move
-        (lift_steps) to an offset in the start cuboid. Returns qpos, qvel, the picking pose of
-        the object (target_pos/quat), the in-hand grasp (TCP in the object frame), object id and
-        `ok` (IK reached, fingers not shut, object moved with the hand within 2 cm)."""
+    def _start_quotas(self) -> np.ndarray:
+        """int [N] start states per object: num_start_states split evenly over the objects
+        that have a pre-grasp (objects without one are never picked, see pick)."""
+        cfg = self.config
+        if self.objects is None:
+            return np.array([cfg.num_start_states])
+        usable = np.flatnonzero(self.has_grasps)
+        if cfg.num_start_states < len(usable):
+            raise ConfigError(
+                f"num_start_states: {cfg.num_start_states} < {len(usable)} objects with a "
+                "pre-grasp; every object needs at least one start state"
+            )
+        quota = np.zeros(len(self.objects), np.int64)
+        quota[usable] = cfg.num_start_states // len(usable)
+        quota[usable[: cfg.num_start_states % len(usable)]] += 1
+        return quota
+
+    def _generate_start_states(self) -> dict[str, np.ndarray]:
+        """Rounds of 2 x num_start_states scripted picks; each round spreads its candidates
+        evenly over the objects still short of their quota, so every object gets its share
+        (a hard object gets more candidates once the easy ones are full). Objects with
+        fewer held states than their quota after `start_rounds` repeat theirs; one with none
+        raises."""
+        cfg = self.config
+        gen = jax.jit(jax.vmap(self.grasped_start))
+        quota = self._start_quotas()
+        got = [{k: [] for k in _START_FIELDS} for _ in quota]
+        count = np.zeros(len(quota), np.int64)
+        batch = 2 * cfg.num_start_states
+        for r in range(cfg.start_rounds):
+            short = np.flatnonzero(count < quota)
+            if len(short) == 0:
+                break
+            keys = jax.random.split(jax.random.PRNGKey(cfg.object_seed * 1000 + r), batch)
+            oids = short[np.arange(batch) % len(short)].astype(np.int32)
+            res = jax.device_get(gen(keys, jnp.asarray(oids)))
+            ok = np.asarray(res["ok"])
+            for o in short:
+                idx = np.flatnonzero(ok & (oids == o))[: quota[o] - count[o]]
+                for k in _START_FIELDS:
+                    got[o][k].append(np.asarray(res[k])[idx])
+                count[o] += len(idx)
+        parts = []
+        for o in np.flatnonzero(quota):
+            if count[o] == 0:
+                what = "the object" if self.objects is None else f"object {self.objects.names[o]!r}"
+                raise ValueError(
+                    f"num_start_states: no scripted pick held {what} in {cfg.start_rounds} "
+                    "rounds; check its grasps (grasp_check) or size, or raise start_rounds"
+                )
+            idx = np.arange(quota[o]) % count[o]  # too few: repeat its held states
+            parts.append({k: np.concatenate(v)[idx] for k, v in got[o].items()})
+        return {k: np.concatenate([p[k] for p in parts]) for k in _START_FIELDS}
+
+    def grasped_start(self, key: jax.Array, object_id: jax.Array | None = None) -> dict:
+        """One pick attempt (unbatched; vmapped at construction): object `object_id` (int32 [],
+        multi-object batch; ignored with one object) at a random table pose, TCP at a random
+        kept pre-grasp, scripted close (close_steps, the finger command ramped to 0 over
+        close_ramp_steps as in pick), then a linear move (lift_steps) to an offset in the start
+        cuboid. Returns qpos, qvel, the picking pose of the object (target_pos/quat), the
+        in-hand grasp (TCP in the object frame), object id and `ok` (IK reached, fingers not
+        shut, object moved with the hand within 2 cm and lifted over start_lift / 2)."""
         cfg = self.config
         k = jax.random.split(key, 8)
         oid = None
         if self.objects is not None:
-            oid = jax.random.choice(
-                k[0], len(self.objects), p=jnp.asarray(self.has_grasps / self.has_grasps.sum())
-            )
+            if object_id is None:
+                raise ValueError("num_objects: pass the object id of the pick attempt")
+            oid = jnp.asarray(object_id, jnp.int32)
         ox = jax.random.uniform(k[1], (), minval=cfg.object_x[0], maxval=cfg.object_x[1])
         oy = jax.random.uniform(k[2], (), minval=cfg.object_y[0], maxval=cfg.object_y[1])
         obj_pos = jnp.array([ox, oy, self._row(self._rest_height, oid) + 0.001])
@@ -276,10 +318,13 @@ class PlaceEnv(PickEnv):
             maxval=jnp.array([half, half, cfg.start_lift + half]),
         )
         n_close = cfg.close_steps
+        ramp = max(cfg.close_ramp_steps, 1)
 
         def scripted(d, i):
             frac = jnp.clip((i - n_close + 1.0) / cfg.lift_steps, 0.0, 1.0)
-            return self._physics(d, g_pos + offset * frac, g_rot, 0.0), None
+            # Ramped close (see pick's terminal_phase): a step command slams wide grasps open.
+            finger = self._finger_open * jnp.clip(1.0 - (i + 1.0) / ramp, 0.0, 1.0)
+            return self._physics(d, g_pos + offset * frac, g_rot, finger), None
 
         data, _ = jax.lax.scan(
             scripted, state.data, jnp.arange(n_close + cfg.lift_steps, dtype=jnp.float32)
@@ -288,7 +333,13 @@ class PlaceEnv(PickEnv):
         tcp_p, tcp_r, _, _ = self._tcp(data)
         r_obj = quat_to_mat(q_end)
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
-        held = jnp.linalg.norm(p_end - (obj_pos + offset)) < 0.02
+        # Held: the object moved with the hand (within 2 cm of the TCP's own displacement,
+        # not of the commanded offset, which the impedance controller still lags at the end
+        # of the lift) and is off the table.
+        moved = tcp_p - self._tcp(state.data)[0]
+        held = (jnp.linalg.norm(p_end - obj_pos - moved) < 0.02) & (
+            p_end[2] - obj_pos[2] > cfg.start_lift / 2
+        )
         ok = (
             (state.info["ik_error"] < 0.01)
             & held

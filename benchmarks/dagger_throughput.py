@@ -99,6 +99,8 @@ def main(argv=None) -> int:
             }
         )
 
+    _write(args.json, res)  # render numbers survive a DAgger compile cut short
+
     nets = make_ppo_networks(env.observation_size, 6)
     pparams = nets.init(jax.random.PRNGKey(0))
     from genjax.normalize import init_stats
@@ -117,6 +119,7 @@ def main(argv=None) -> int:
     )
     d = Dagger([TeacherGroup("pick", StudentObsWrapper(env, cfg.camera), teacher)], cfg)
     ts, buf = d.init(jax.random.PRNGKey(1))
+    print(f"render done {res['render']}; compiling one DAgger iteration", flush=True)
     t = time.perf_counter()
     ts, buf, m = d.iterate(ts, buf)
     jax.block_until_ready(m)
@@ -146,13 +149,18 @@ def main(argv=None) -> int:
         + f" backend={res['backend']}"
     )
     print(line, flush=True)
-    if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        tmp = args.json + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(res, f, indent=2)
-        os.replace(tmp, args.json)
+    _write(args.json, res)
     return 0
+
+
+def _write(path: str | None, res: dict) -> None:
+    if not path:
+        return
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(res, f, indent=2)
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

@@ -4,12 +4,12 @@
 # Usage (device tool): bash benchmarks/gpu_rooms.sh [MP_S] [DAGGER_S] [MULTI_S]
 source benchmarks/gpu_setup.sh
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
-MP_S=${1:-170}; DG_S=${2:-230}; MO_S=${3:-150}
+MP_S=${1:-170}; DG_S=${2:-230}; MO_S=${3:-150}; DG_ENVS=${DG_ENVS:-1024}
 t0=$(date +%s)
 timeout $MP_S python3 benchmarks/neural_mp_policy.py --json $OUT/neural_mp_policy_gpu.json 2>&1 \
   | grep -v -i warn | tail -8
 echo "neural_mp_policy done at $(( $(date +%s) - t0 )) s"
-timeout $DG_S python3 benchmarks/dagger_throughput.py --json $OUT/dagger_throughput_gpu.json 2>&1 \
+timeout $DG_S python3 benchmarks/dagger_throughput.py --envs $DG_ENVS --json $OUT/dagger_throughput_gpu.json 2>&1 \
   | grep -v -i warn | tail -8
 echo "dagger_throughput done at $(( $(date +%s) - t0 )) s"
 timeout $MO_S python3 benchmarks/multi_object_memory.py --objects 100,500,1000 --worlds 4096 \

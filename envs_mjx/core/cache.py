@@ -39,8 +39,10 @@ _FIELDS = (
 
 
 def cache_root() -> str:
-    """`$GENJAX_CACHE`, else `~/.cache/genjax`."""
-    return os.environ.get("GENJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "genjax"))
+    """`$GENJAX_CACHE` when set and non-empty, else `~/.cache/genjax`."""
+    return os.environ.get("GENJAX_CACHE") or os.path.join(
+        os.path.expanduser("~"), ".cache", "genjax"
+    )
 
 
 def model_fingerprint(m: mujoco.MjModel) -> bytes:

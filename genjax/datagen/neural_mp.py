@@ -117,9 +117,9 @@ def _setup_worker_jax() -> None:
     import jax
 
     if not jax.config.jax_compilation_cache_dir:
-        d = os.environ.get(
-            "GENJAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "genjax")
-        )
+        from envs_mjx.core.cache import cache_root
+
+        d = cache_root()
         jax.config.update("jax_compilation_cache_dir", os.path.join(d, "xla"))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 

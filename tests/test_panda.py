@@ -163,3 +163,16 @@ def test_impedance_controller_reaches_target_and_matches_cpu_mujoco():
     p_cpu, _ = kin.fk(jnp.asarray(cpu_q, jnp.float32))
     p_mjx, _ = kin.fk(dx.qpos[:7])
     assert float(jnp.linalg.norm(p_cpu - p_mjx)) < 2e-3
+
+
+def test_finger_close_command_golden():
+    from envs_mjx.robots.panda.controller import finger_close_command
+
+    steps = jnp.arange(12, dtype=jnp.float32)
+    ramp = jax.vmap(lambda i: finger_close_command(i, 10, 0.04))(steps)
+    np.testing.assert_allclose(ramp[:3], [0.036, 0.032, 0.028], atol=1e-7)
+    np.testing.assert_allclose(ramp[9:], 0.0, atol=1e-9)  # closed from step 9 on
+    assert np.all(np.diff(np.asarray(ramp)) <= 0)
+    for n in (0, 1):  # a step command
+        step = jax.vmap(lambda i, n=n: finger_close_command(i, n, 0.04))(steps)
+        np.testing.assert_allclose(step, 0.0, atol=1e-9)

@@ -45,7 +45,12 @@ from envs_mjx.core.cache import cache_root, model_fingerprint
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
 from envs_mjx.registry import register
-from envs_mjx.robots.panda.controller import ImpedanceGains, delta_pose_target, impedance_torque
+from envs_mjx.robots.panda.controller import (
+    ImpedanceGains,
+    delta_pose_target,
+    finger_close_command,
+    impedance_torque,
+)
 from envs_mjx.robots.panda.kinematics import PandaKinematics, mat_to_quat
 from envs_mjx.robots.panda.model import FINGER_MAX
 from envs_mjx.skills import _tabletop as tt
@@ -422,8 +427,7 @@ class ArticulatedSkillEnv(Env):
     def _close_finger(self, i) -> jax.Array:
         """Finger command (m) at scripted-close step i (float32 []): FINGER_MAX ramped
         linearly to 0 over close_ramp_steps (pick's terminal_phase does the same)."""
-        ramp = max(self.config.close_ramp_steps, 1)
-        return FINGER_MAX * jnp.clip(1.0 - (i + 1.0) / ramp, 0.0, 1.0)
+        return finger_close_command(i, self.config.close_ramp_steps, FINGER_MAX)
 
     def _scripted_close_pull(self, data, pull_steps: int, pull_distance: float, h_rot0):
         """Close the gripper (ramped) holding the TCP pose, then pull along the handle's +x."""

@@ -35,6 +35,7 @@ from envs_mjx.registry import register
 from envs_mjx.robots.panda.controller import (
     ImpedanceGains,
     delta_pose_target,
+    finger_close_command,
     impedance_torque,
     tcp_wrench_from_joint_torque,
 )
@@ -647,8 +648,7 @@ class PickEnv(Env):
             # Close while holding the pose, then lift linearly; one scan = one mjx.step trace.
             frac = jnp.clip((i - n_close + 1.0) / cfg.lift_steps, 0.0, 1.0)
             tp = p0 + jnp.array([0.0, 0.0, cfg.lift_height]) * frac
-            ramp = max(cfg.close_ramp_steps, 1)
-            finger = self._finger_open * jnp.clip(1.0 - (i + 1.0) / ramp, 0.0, 1.0)
+            finger = finger_close_command(i, cfg.close_ramp_steps, self._finger_open)
             return self._physics(d, tp, r0, finger), None
 
         steps = jnp.arange(n_close + cfg.lift_steps, dtype=jnp.float32)

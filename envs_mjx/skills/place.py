@@ -40,7 +40,7 @@ from envs_mjx.core.cache import cache_root, model_fingerprint
 from envs_mjx.core.config import ConfigError, field
 from envs_mjx.core.env import State
 from envs_mjx.registry import register
-from envs_mjx.robots.panda.controller import delta_pose_target
+from envs_mjx.robots.panda.controller import delta_pose_target, finger_close_command
 from envs_mjx.robots.panda.kinematics import mat_to_quat, quat_to_mat
 from envs_mjx.skills import _tabletop as tt
 from envs_mjx.skills.pick import _GRIPPER_KEYPOINTS, PickConfig, PickEnv, _yaw_quat
@@ -318,12 +318,11 @@ class PlaceEnv(PickEnv):
             maxval=jnp.array([half, half, cfg.start_lift + half]),
         )
         n_close = cfg.close_steps
-        ramp = max(cfg.close_ramp_steps, 1)
 
         def scripted(d, i):
             frac = jnp.clip((i - n_close + 1.0) / cfg.lift_steps, 0.0, 1.0)
             # Ramped close (see pick's terminal_phase): a step command slams wide grasps open.
-            finger = self._finger_open * jnp.clip(1.0 - (i + 1.0) / ramp, 0.0, 1.0)
+            finger = finger_close_command(i, cfg.close_ramp_steps, self._finger_open)
             return self._physics(d, g_pos + offset * frac, g_rot, finger), None
 
         data, _ = jax.lax.scan(

@@ -71,3 +71,10 @@ def impedance_torque(
 def tcp_wrench_from_joint_torque(jac: jax.Array, tau: jax.Array) -> jax.Array:
     """Least-squares TCP wrench [6] explaining joint torques `tau` [7] (tau = J^T w)."""
     return jnp.linalg.solve(jac @ jac.T + 1e-6 * jnp.eye(6), jac @ tau)
+
+
+def finger_close_command(step: jax.Array, ramp_steps: int, open_cmd: float) -> jax.Array:
+    """Finger command (m) of a scripted close at step `step` (float32 [], 0-based): `open_cmd`
+    ramped linearly to 0 over `ramp_steps` steps; `ramp_steps` 0 (or 1) is a step to 0."""
+    ramp = max(int(ramp_steps), 1)
+    return open_cmd * jnp.clip(1.0 - (step + 1.0) / ramp, 0.0, 1.0)

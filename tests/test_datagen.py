@@ -276,3 +276,26 @@ def test_ray_two_workers_give_the_same_dataset(reference, tmp_path):
     assert summary["new_units"] >= read_manifest(tmp_path)["units_done"]
     _assert_same(read_dataset(tmp_path), ds)
     _assert_same(read_dataset(tmp_path, "problems"), probs)
+
+
+def test_problem_set_is_deterministic_held_out_and_loads(tmp_path, capsys):
+    # `genjax datagen neural-mp-problems`: 3 problems of seed 7 (one unit of 4), the same
+    # file twice, loadable by mp-eval's reader, names unique and per-unit; the training
+    # dataset's own seed is refused with one line naming the field.
+    from envs_mjx.assets.scenes.problems import load_problems
+    from genjax.datagen.shards import ShardWriter
+
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    args = ["neural-mp-problems", "--num-problems", "3", "--seed", "7"]
+    assert datagen_main([*args, "--out", str(a)]) == 0
+    assert datagen_main([*args, "--out", str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+    probs = load_problems(a)
+    assert len(probs) == 3 and len({p.name for p in probs}) == 3
+    assert all(p.name.startswith("unit0") for p in probs) and all(p.obstacles for p in probs)
+    ds = tmp_path / "train"
+    ShardWriter(ds, config={"seed": 7})
+    capsys.readouterr()
+    assert datagen_main([*args, "--out", str(a), "--exclude-dataset", str(ds)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "seed" in err[0] and "held-out" in err[0]

@@ -576,4 +576,91 @@ def generate(
     return summary
 
 
-__all__ = ["DatagenConfig", "generate", "run_unit", "sample_unit_problems", "unit_seed"]
+def _unit_problems_worker(args: tuple) -> list:
+    cfg, unit = args
+    _setup_worker_jax()
+    return sample_unit_problems(cfg, unit)
+
+
+def generate_problems(
+    cfg: DatagenConfig, num_problems: int, out: str, workers: int = 0, progress: bool = False
+) -> dict:
+    """A problem-JSON evaluation set (`genjax mp-eval --problems`) drawn exactly like the
+    dataset's problems (`sample_unit_problems`: same scene generator, type ratios and
+    expert-valid starts/goals) from the units of `cfg.seed`, without planning.
+
+    Units 0, 1, ... are taken in order until `num_problems` problems exist (the first
+    `num_problems` are kept), so the file is a pure function of (config, num_problems) for
+    any `workers` count (0: this process; else that many spawned processes). A seed other
+    than the training dataset's gives held-out scenes. Written atomically; returns a summary
+    (problems, units, problems per type, wall_s)."""
+    from envs_mjx.assets.scenes.problems import problem_type, write_problems
+
+    cfg = validate(cfg)
+    if num_problems < 1:
+        from envs_mjx.core.config import ConfigError
+
+        raise ConfigError(f"num_problems: must be >= 1, got {num_problems}")
+    t0 = time.perf_counter()
+    got: list = []
+    unit = 0
+    batch = max(1, workers) * 2
+    pool = None
+    if workers > 0:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=num_problems, desc="problems", file=sys.stderr)
+    try:
+        while len(got) < num_problems:
+            if cfg.max_units and unit >= cfg.max_units:
+                break
+            units = list(range(unit, unit + batch))
+            if cfg.max_units:
+                units = [u for u in units if u < cfg.max_units]
+            if not units:
+                break
+            jobs = [(cfg, u) for u in units]
+            results = (
+                pool.map(_unit_problems_worker, jobs)
+                if pool
+                else map(lambda j: sample_unit_problems(*j), jobs)
+            )
+            for r in results:  # in unit order
+                got.extend(r)
+            unit = units[-1] + 1
+            if bar is not None:
+                bar.n = min(len(got), num_problems)
+                bar.refresh()
+    finally:
+        if pool is not None:
+            pool.shutdown()
+        if bar is not None:
+            bar.close()
+    problems = got[:num_problems]
+    write_problems(out, problems)
+    types: dict[str, int] = {}
+    for p in problems:
+        types[problem_type(p)] = types.get(problem_type(p), 0) + 1
+    return {
+        "problems": len(problems),
+        "units": unit,
+        "seed": cfg.seed,
+        "types": dict(sorted(types.items())),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+__all__ = [
+    "DatagenConfig",
+    "generate",
+    "generate_problems",
+    "run_unit",
+    "sample_unit_problems",
+    "unit_seed",
+]

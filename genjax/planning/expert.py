@@ -178,8 +178,10 @@ def plan(checker: CollisionChecker, start, goal, cfg: ExpertConfig | None = None
         if cfg.max_checks > 0:
             n_base[0] = checker.n_checks
             ss.simplifySolution(budget(cfg.simplify_checks))
-        else:
-            ss.simplifySolution(min(1.0, cfg.time_limit))
+        else:  # wall-clock mode: simplification shares the budget (planning time <= budget)
+            left = cfg.time_limit - (time.perf_counter() - t0)
+            if left > 0:
+                ss.simplifySolution(min(1.0, left))
     status = str(status) + (" (time cap)" if capped[0] else "")
     elapsed = time.perf_counter() - t0
     if not ss.haveSolutionPath():

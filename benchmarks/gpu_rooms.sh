@@ -9,6 +9,10 @@ t0=$(date +%s)
 [ "$MP_S" -gt 0 ] && timeout $MP_S python3 benchmarks/neural_mp_policy.py --json $OUT/neural_mp_policy_gpu.json 2>&1 \
   | grep -v -i warn | tail -8
 echo "neural_mp_policy done at $(( $(date +%s) - t0 )) s"
+# The same TTO with the Pallas FPS kernel, same call and card: the ratio is the result.
+[ "$MP_S" -gt 0 ] && timeout $MP_S python3 benchmarks/neural_mp_policy.py --fps pallas --skip-train \
+  --json $OUT/neural_mp_policy_pallas_gpu.json 2>&1 | grep -v -i warn | tail -4
+echo "neural_mp_policy --fps pallas done at $(( $(date +%s) - t0 )) s"
 [ "$DG_S" -gt 0 ] && timeout $DG_S python3 benchmarks/dagger_throughput.py --envs $DG_ENVS --json $OUT/dagger_throughput_gpu.json 2>&1 \
   | grep -v -i warn | tail -8
 echo "dagger_throughput done at $(( $(date +%s) - t0 )) s"

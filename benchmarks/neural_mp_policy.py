@@ -172,6 +172,12 @@ def main() -> int:
         help="robot point sampler (auto: the data engine's mesh sampler if installed)",
     )
     ap.add_argument("--bf16", action="store_true", help="PointNet++ shared MLPs in bfloat16")
+    ap.add_argument(
+        "--fps",
+        default="jax",
+        choices=("jax", "pallas"),
+        help="farthest point sampling implementation (PolicyConfig.fps_impl)",
+    )
     ap.add_argument("--skip-train", action="store_true")
     ap.add_argument("--json", default=None, help="write the result here (atomically)")
     args = ap.parse_args()
@@ -191,6 +197,7 @@ def main() -> int:
     )
     if args.bf16:
         cfg = dataclasses.replace(cfg, pointnet_dtype="bfloat16")
+    cfg = dataclasses.replace(cfg, fps_impl=args.fps)
     tto = TTOConfig(
         num_rollouts=args.rollouts or (8 if small else 100),
         max_steps=args.steps or (10 if small else 100),
@@ -206,6 +213,7 @@ def main() -> int:
         "jax": jax.__version__,
         "robot_points": kind,
         "pointnet_dtype": cfg.pointnet_dtype,
+        "fps_impl": cfg.fps_impl,
         "num_params": count_params(params),
         "num_points": cfg.num_points,
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),

@@ -6,12 +6,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from genjax.nets.pointnet2 import (
     PointNet2Encoder,
     SetAbstraction,
     ball_query,
     farthest_point_sampling,
+    farthest_point_sampling_batched,
     group,
 )
 
@@ -53,6 +55,41 @@ def test_fps_matches_numpy_batched():
     for b in range(3):
         np.testing.assert_array_equal(got[b], _fps_ref(pts[b].astype(np.float64), 40))
     assert all(len(set(g)) == 40 for g in got)  # never repeats a point
+
+
+def test_fps_pallas_kernel_gives_the_same_indices():
+    # The Pallas kernel (interpreted on CPU; Triton on GPUs) against the NumPy reference on
+    # a non-power-of-two cloud (padded lanes must never be chosen), the golden line, and a
+    # cloud with duplicate points (ties: first index, as jnp.argmax).
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-1, 1, (2, 300, 3)).astype(np.float32)
+    pts[1, 150:] = pts[1, :150]  # duplicates
+    got = np.asarray(farthest_point_sampling_batched(jnp.asarray(pts), 24, impl="pallas"))
+    assert got.shape == (2, 24) and got.dtype == np.int32
+    for b in range(2):
+        np.testing.assert_array_equal(got[b], _fps_ref(pts[b].astype(np.float64), 24))
+    assert got.max() < 300
+    line = jnp.array([[[0.0, 0, 0], [1, 0, 0], [3, 0, 0], [10, 0, 0]]])
+    np.testing.assert_array_equal(
+        np.asarray(farthest_point_sampling_batched(line, 4, impl="pallas"))[0], [0, 3, 2, 1]
+    )
+    jax_impl = farthest_point_sampling_batched(jnp.asarray(pts), 24, impl="jax")
+    np.testing.assert_array_equal(np.asarray(jax_impl), got)
+
+
+def test_encoder_with_pallas_fps_matches_the_jax_loop():
+    enc = dict(sa1=(16, 0.2, 8), sa1_mlp=(8,), sa2=(8, 0.4, 8), sa2_mlp=(8,), global_mlp=(16,),
+               head=(16, 16), groups=4)  # fmt: skip
+    rng = np.random.default_rng(2)
+    xyz = jnp.asarray(rng.uniform(-0.5, 0.5, (2, 100, 3)), jnp.float32)
+    feat = jax.nn.one_hot(jnp.asarray(rng.integers(0, 3, (2, 100))), 3)
+    a = PointNet2Encoder(**enc)
+    params = a.init(jax.random.key(0), xyz, feat)
+    ya = a.apply(params, xyz, feat)
+    yb = PointNet2Encoder(**enc, fps_impl="pallas").apply(params, xyz, feat)
+    np.testing.assert_allclose(np.asarray(ya), np.asarray(yb), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="fps_impl"):
+        farthest_point_sampling_batched(xyz, 4, impl="cuda")
 
 
 def test_ball_query_golden_and_padding():

@@ -8,6 +8,7 @@ from genjax.nets.pointnet2 import (
     SetAbstraction,
     ball_query,
     farthest_point_sampling,
+    farthest_point_sampling_batched,
 )
 from genjax.nets.resnet import ResNetConfig, ResNetEncoder, VisuomotorPolicy, spatial_softmax
 
@@ -24,6 +25,7 @@ __all__ = [
     "activation_fn",
     "ball_query",
     "farthest_point_sampling",
+    "farthest_point_sampling_batched",
     "gmm_log_prob",
     "gmm_mode_mean",
     "gmm_sample",

@@ -10,6 +10,11 @@ Replaces the `pointnet2_ops` CUDA extension the original Neural MP / M-piNets co
   shared MLP (Dense + ReLU, `pointnet2_ops` SharedMLP with bn=False as in M-piNets) and
   max-pools over the neighbours; the global layer does the same over all points with
   absolute xyz (`GroupAll(use_xyz=True)`).
+`farthest_point_sampling_batched(points, k, impl)` runs FPS over a batch either as the vmapped
+JAX loop above (`impl="jax"`: per iteration a few small kernels, so on a GPU the 127 + 63
+sequential iterations of the two SA layers are launch-bound) or as one Pallas kernel per
+batch element that keeps the cloud on chip for all iterations (`impl="pallas"`, Triton on
+GPUs, the interpreter elsewhere; the same indices).
 `PointNet2Encoder` is the Neural MP / M-piNets encoder (thesis app. ch.5 table): SA(128,
 r 0.05, 64, [64, 64, 64]) -> SA(64, r 0.3, 64, [128, 128, 256]) -> global SA [512, 512] ->
 MLP 512 -> 2048 -> 1024 -> 1024 with GroupNorm(16) + LeakyReLU between layers.
@@ -40,6 +45,65 @@ def farthest_point_sampling(points: jax.Array, num_samples: int) -> jax.Array:
     dist = jnp.full((n,), jnp.inf, points.dtype)
     idx, _, _ = jax.lax.fori_loop(1, num_samples, body, (idx, dist, jnp.int32(0)))
     return idx
+
+
+def _fps_kernel(x_ref, y_ref, z_ref, idx_ref, *, num_samples: int, n: int):
+    """One batch element: all FPS iterations on chip. Refs x/y/z [1, P] (P = next power of
+    two >= n; padded points start at -inf distance so they are never chosen), idx [1, S]."""
+    x, y, z = x_ref[0, :], y_ref[0, :], z_ref[0, :]
+    lanes = jax.lax.broadcasted_iota(jnp.int32, x.shape, 0)
+    slots = jax.lax.broadcasted_iota(jnp.int32, (idx_ref.shape[1],), 0)
+    dist = jnp.where(lanes < n, jnp.inf, -jnp.inf).astype(x.dtype)
+
+    def body(i, carry):
+        dist, last, idx = carry
+        hit = lanes == last  # the last chosen point's coordinates, by a masked sum
+        px = jnp.sum(jnp.where(hit, x, 0.0))
+        py = jnp.sum(jnp.where(hit, y, 0.0))
+        pz = jnp.sum(jnp.where(hit, z, 0.0))
+        d = jnp.square(x - px) + jnp.square(y - py) + jnp.square(z - pz)
+        dist = jnp.minimum(dist, d)
+        nxt = jnp.argmax(dist).astype(jnp.int32)
+        return dist, nxt, jnp.where(slots == i, nxt, idx)
+
+    idx0 = jnp.zeros(slots.shape, jnp.int32)
+    _, _, idx = jax.lax.fori_loop(1, num_samples, body, (dist, jnp.int32(0), idx0))
+    idx_ref[0, :] = idx
+
+
+def _next_pow2(n: int) -> int:
+    return 1 << max(0, (n - 1).bit_length())
+
+
+def farthest_point_sampling_batched(
+    points: jax.Array, num_samples: int, impl: str = "jax"
+) -> jax.Array:
+    """`farthest_point_sampling` over a batch: points float32 [B, N, 3] -> int32 [B, S].
+
+    impl "jax": the vmapped loop; "pallas": one Pallas kernel per batch element (Triton on a
+    GPU, the Pallas interpreter on other backends), identical indices."""
+    if impl == "jax":
+        return jax.vmap(farthest_point_sampling, in_axes=(0, None))(points, num_samples)
+    if impl != "pallas":
+        raise ValueError(f"fps_impl: must be 'jax' or 'pallas', got {impl!r}")
+    import functools
+
+    from jax.experimental import pallas as pl
+
+    b, n, _ = points.shape
+    p, s = _next_pow2(n), _next_pow2(num_samples)
+    xyz = jnp.moveaxis(points.astype(jnp.float32), -1, 0)  # [3, B, N]
+    xyz = jnp.pad(xyz, ((0, 0), (0, 0), (0, p - n)))
+    row = pl.BlockSpec((1, p), lambda i: (i, 0))
+    idx = pl.pallas_call(
+        functools.partial(_fps_kernel, num_samples=num_samples, n=n),
+        out_shape=jax.ShapeDtypeStruct((b, s), jnp.int32),
+        grid=(b,),
+        in_specs=[row, row, row],
+        out_specs=pl.BlockSpec((1, s), lambda i: (i, 0)),
+        interpret=jax.default_backend() != "gpu",
+    )(xyz[0], xyz[1], xyz[2])
+    return idx[:, :num_samples]
 
 
 def ball_query(points: jax.Array, centres: jax.Array, radius: float, num_samples: int) -> jax.Array:
@@ -101,10 +165,11 @@ class SetAbstraction(nn.Module):
     num_samples: int
     mlp: Sequence[int]
     dtype: jnp.dtype | None = None
+    fps_impl: str = "jax"  # `farthest_point_sampling_batched` impl
 
     @nn.compact
     def __call__(self, xyz: jax.Array, features: jax.Array | None) -> tuple[jax.Array, jax.Array]:
-        fps = jax.vmap(farthest_point_sampling, in_axes=(0, None))(xyz, self.num_centres)
+        fps = farthest_point_sampling_batched(xyz, self.num_centres, self.fps_impl)
         centres = jnp.take_along_axis(xyz, fps[..., None], axis=1)
         idx = jax.vmap(ball_query, in_axes=(0, 0, None, None))(
             xyz, centres, self.radius, self.num_samples
@@ -141,13 +206,15 @@ class PointNet2Encoder(nn.Module):
     head: Sequence[int] = (2048, 1024, 1024)
     groups: int = 16
     dtype: jnp.dtype | None = None  # shared-MLP computation dtype; FPS/ball query stay float32
+    fps_impl: str = "jax"  # farthest point sampling: "jax" loop or "pallas" kernel
 
     @nn.compact
     def __call__(self, xyz: jax.Array, features: jax.Array) -> jax.Array:
         xyz, lead = _flatten_batch(xyz, 2)
         features, _ = _flatten_batch(features, 2)
-        c1, f1 = SetAbstraction(*self.sa1, self.sa1_mlp, self.dtype, name="sa1")(xyz, features)
-        c2, f2 = SetAbstraction(*self.sa2, self.sa2_mlp, self.dtype, name="sa2")(c1, f1)
+        sa = dict(dtype=self.dtype, fps_impl=self.fps_impl)
+        c1, f1 = SetAbstraction(*self.sa1, self.sa1_mlp, **sa, name="sa1")(xyz, features)
+        c2, f2 = SetAbstraction(*self.sa2, self.sa2_mlp, **sa, name="sa2")(c1, f1)
         h = GlobalSetAbstraction(self.global_mlp, self.dtype, name="sa_global")(c2, f2)
         h = h.astype(jnp.float32)
         for i, f in enumerate(self.head):
@@ -165,5 +232,6 @@ __all__ = [
     "SharedMLP",
     "ball_query",
     "farthest_point_sampling",
+    "farthest_point_sampling_batched",
     "group",
 ]

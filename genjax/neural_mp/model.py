@@ -70,6 +70,12 @@ class PolicyConfig:
         doc="PointNet++ shared-MLP compute dtype (bfloat16: faster on GPUs; params stay float32)",
         choices=("float32", "bfloat16"),
     )
+    fps_impl: str = field(
+        "jax",
+        doc="farthest point sampling: 'jax' (vmapped loop) or 'pallas' (one on-chip kernel per "
+        "cloud, Triton on GPUs; same indices)",
+        choices=("jax", "pallas"),
+    )
     delta_scale: float = field(
         0.1, doc="the GMM models delta_q / delta_scale (rad); 0.1 = the data's max step", low=1e-4
     )
@@ -138,6 +144,7 @@ class NeuralMP(nn.Module):
             head=c.pcd_head,
             groups=c.group_norm_groups,
             dtype=jnp.dtype(c.pointnet_dtype),
+            fps_impl=c.fps_impl,
         )
         self.q_encoder = MLP(c.joint_encoder, activation="relu")
         self.g_encoder = MLP(c.joint_encoder, activation="relu")

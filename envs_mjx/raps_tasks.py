@@ -34,7 +34,7 @@ from envs_mjx.robots.panda.model import FINGER_MAX, MENAGERIE_HOME
 from envs_mjx.skills import _tabletop as tt
 
 #: TCP pointing straight down, fingers closing along world x (menagerie home orientation).
-_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], np.float32)
+TCP_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +75,7 @@ class RapsTaskConfig:
             raise ConfigError(f"tcp_start: expected 3 values, got {self.tcp_start!r}")
 
 
-class _PandaTask(Env):
+class PandaTableTask(Env):
     """Panda + table + task objects; subclasses add `_add_objects`, `_place`, `_task_obs`,
     `_terms`."""
 
@@ -99,7 +99,7 @@ class _PandaTask(Env):
         self._finger_qadr = np.array(
             [m.jnt_qposadr[m.joint(n).id] for n in ("finger_joint1", "finger_joint2")]
         )
-        self.q_home = jnp.asarray(_ik_home(self.kin, np.asarray(cfg.tcp_start)), jnp.float32)
+        self.q_home = jnp.asarray(ik_home(self.kin, np.asarray(cfg.tcp_start)), jnp.float32)
         self.mjx_model = mjx.put_model(m, impl=cfg.impl)
         self._data0 = mjx.make_data(m, impl=cfg.impl)
         self._resolve(m)
@@ -177,7 +177,7 @@ class _PandaTask(Env):
         tcp = jnp.asarray(cfg.tcp_start) + jax.random.uniform(
             k_tcp, (3,), minval=-cfg.tcp_noise, maxval=cfg.tcp_noise
         )
-        q_arm, _ = self.kin.ik(self.q_home, tcp, jnp.asarray(_DOWN), iters=30)
+        q_arm, _ = self.kin.ik(self.q_home, tcp, jnp.asarray(TCP_DOWN), iters=30)
         data = self._data0
         qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32).at[self.kin.qpos_adr].set(q_arm)
         qpos = qpos.at[self._finger_qadr].set(FINGER_MAX)
@@ -231,7 +231,7 @@ class _PandaTask(Env):
         )
 
 
-class RapsLiftEnv(_PandaTask):
+class RapsLiftEnv(PandaTableTask):
     """Lift a 4 cm cube 4 cm off the table (robosuite Lift replica)."""
 
     HALF = 0.02
@@ -286,7 +286,7 @@ class RapsLiftEnv(_PandaTask):
         }
 
 
-class RapsDoorEnv(_PandaTask):
+class RapsDoorEnv(PandaTableTask):
     """Pull a hinged door open by its bar handle (robosuite Door replica, no latch)."""
 
     PANEL = (0.01, 0.15, 0.12)  # half sizes (x thickness, y width, z height)
@@ -386,12 +386,12 @@ class RapsDoorEnv(_PandaTask):
         }
 
 
-def _ik_home(kin: PandaKinematics, tcp: np.ndarray) -> np.ndarray:
+def ik_home(kin: PandaKinematics, tcp: np.ndarray) -> np.ndarray:
     """Posture whose TCP is at `tcp` pointing down (the null-space posture target)."""
     q, _ = jax.jit(kin.ik, static_argnames=("iters",))(
         jnp.asarray(kin.clip(MENAGERIE_HOME), jnp.float32),
         jnp.asarray(tcp, jnp.float32),
-        jnp.asarray(_DOWN),
+        jnp.asarray(TCP_DOWN),
         iters=100,
     )
     return np.asarray(q)

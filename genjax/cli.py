@@ -214,7 +214,10 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     import envs_mjx
     from envs_mjx.core.config import ConfigError, apply_overrides, to_dict
     from experiments.manipgen import SKILLS
+    from experiments.psl import EXPERIMENTS as PSL
     from genjax.rl.ppo import PPOConfig, evaluate, train
+
+    SKILLS = {**SKILLS, **PSL}  # PSL tasks train with the same PPO loop
 
     if args.skill not in SKILLS:
         raise ConfigError(f"skill: no experiment for {args.skill!r} (have: {sorted(SKILLS)})")

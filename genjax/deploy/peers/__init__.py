@@ -106,7 +106,8 @@ class PeerEnv:
 
     `reset(seed) -> obs float32 [obs_size]`; `step(action) -> (obs, reward, success, done)`;
     with `raps` (a `RapsConfig`), `primitive(index, args) -> (obs, reward, success, done,
-    low_level_steps)`; `render() -> uint8 [h, w, 3]` when made with `render=(h, w)`.
+    low_level_steps)`; `render() -> uint8 [h, w, 3]` when made with `render=(h, w)`;
+    `options` are suite keywords (robosuite: `psl`), `call(op, ...)` runs a suite's extra op.
     """
 
     def __init__(
@@ -117,6 +118,7 @@ class PeerEnv:
         raps: Any = None,
         render: tuple[int, int] | None = None,
         stderr=None,
+        options: dict | None = None,
     ):
         if not venv_python(suite).exists():
             raise FileNotFoundError(
@@ -147,6 +149,7 @@ class PeerEnv:
                 "seed": int(seed),
                 "raps": peer_spec(raps) if raps is not None else None,
                 "render": list(render) if render else None,
+                "options": options or {},
             }
         )[0]
         self.obs_size = int(info["obs_size"])
@@ -165,6 +168,10 @@ class PeerEnv:
         if not reply.get("ok"):
             raise PeerError(f"{self.suite}:{self.task}: {reply.get('error')}")
         return reply, out
+
+    def call(self, op: str, arrays: dict | None = None, **fields) -> tuple[dict, dict]:
+        """A suite extension op (e.g. robosuite's `psl_obs`): (reply header, arrays)."""
+        return self._call({"op": op, **fields}, arrays)
 
     def reset(self, seed: int = 0) -> np.ndarray:
         return self._call({"op": "reset", "seed": int(seed)})[1]["obs"]

@@ -15,6 +15,20 @@ one-line reason when false):
             -> {reward (summed), success (latched), done, steps, ee_pos} + arrays obs
   render    {}                          -> arrays frame uint8 [h, w, 3]
   close     {}                          -> {} and the peer exits
+
+Suite extension ops (robosuite, PSL; `make` with `options: {psl: {cameras, size: [h, w]}}`).
+Robot state R = {q [7] rad, gripper_q [2] m, hand_pos [3], hand_rot [9] (robot0_right_hand),
+eef_pos [3], eef_rot [9] (grip site), success} in the world frame:
+  psl_scene      {} -> {bodies [names by body id], robot_bodies [ids], base_pos [3],
+                 base_rot [9], table_top (m), cameras, size, PickPlace: bin1_pos, bin2_pos,
+                 bin_size, target_bin_placements, object_to_id}
+  psl_obs        {cameras? (null: all, []: none), rgb?, true_bodies?} -> R (+ true_pos
+                 {name: [3]}, diagnostics only) + arrays per camera C: C_depth float32
+                 [h, w] z-depth (m), C_body int32 [h, w] body id (-1: none), C_k [3, 3]
+                 OpenCV intrinsics, C_ext [4, 4] camera-to-world, C_rgb uint8 [h, w, 3]
+  psl_track      {resolution, steps_per, settle, gripper (-1 open / +1 closed)?}
+                 + arrays path [T, 7] -> R (joint PD + gravity compensation tracking)
+  psl_set_joints arrays q [7] -> R (teleport: qpos + forward)
 """
 
 from __future__ import annotations

@@ -5,7 +5,8 @@ suite's own prints go to stderr. The suite module (`suite_<name>.py`, next to th
 provides `Peer(task, seed, render)` with `reset(seed) -> obs`, `step(action) -> (obs, reward,
 success, done)`, `ee_pose() -> (pos [3], rot [3, 3])`, `low_level(target_pos, target_rot,
 grip) -> (obs, reward, success, done)` (one step of the suite's own controller towards the
-target) and `render() -> uint8 [h, w, 3]`.
+target) and `render() -> uint8 [h, w, 3]`. A suite may add ops as `op_<name>(req, arrays) ->
+(header, arrays)` methods (robosuite's PSL ops); `make`'s `options` go to `Peer` as keywords.
 
 RAPS primitives run here with the phase tables our process sends in `make` (built by
 `envs_mjx.raps.make_tables`): the same phase semantics as the JAX `RapsWrapper` - targets are
@@ -102,7 +103,8 @@ def main() -> int:
         try:
             if op == "make":
                 suite = importlib.import_module(f"suite_{req['suite']}")
-                peer = suite.Peer(req["task"], int(req.get("seed", 0)), req.get("render"))
+                opts = req.get("options") or {}  # suite-specific keyword options (e.g. psl)
+                peer = suite.Peer(req["task"], int(req.get("seed", 0)), req.get("render"), **opts)
                 prims = Primitives(req["raps"]) if req.get("raps") else None
                 protocol.write_message(out, {"ok": True, **peer.describe()})
             elif op == "reset":
@@ -141,6 +143,10 @@ def main() -> int:
             elif op == "close":
                 protocol.write_message(out, {"ok": True})
                 return 0
+            elif isinstance(op, str) and hasattr(peer, f"op_{op}"):
+                # suite extension ops: `op_<name>(req, arrays) -> (header, arrays)`
+                hdr, out_arrays = getattr(peer, f"op_{op}")(req, arrays)
+                protocol.write_message(out, {"ok": True, **hdr}, out_arrays)
             else:
                 raise ValueError(f"op: unknown {op!r}")
         except Exception as e:  # noqa: BLE001 - every failure becomes a one-line reply

@@ -2,16 +2,21 @@
 
     genjax psl --task tabletop-pick-place --episodes N [--backend cached|llm] [--seed S]
                [--neural-mp CKPT] [--timeout 25]
+    genjax psl --task robosuite:<Task> --skills scripted --episodes N [--noise SIGMA]
+               [--video OUT.mp4] [--json OUT]
     genjax psl --show-plan TASK [--backend cached|llm]
 
 Runs the CPU PSL pipeline (plan -> sequence -> scripted local policy per stage) and prints
-JSON with success and stages completed. robosuite tasks are not implemented here.
+JSON with success and stages completed. robosuite tasks run in the robosuite peer venv
+(`genjax peers install robosuite`) through `robosuite_scene` (tasks: its `TASKS`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 
 
 def main(argv: list[str]) -> int:
@@ -24,6 +29,10 @@ def main(argv: list[str]) -> int:
     p.add_argument("--timeout", type=int, default=25, help="steps per stage before timing out")
     p.add_argument("--neural-mp", default=None, help="Neural MP export/run dir for reaching")
     p.add_argument("--show-plan", metavar="TASK", help="print the parsed plan of TASK and exit")
+    p.add_argument("--skills", default="scripted", help="local policies: 'scripted' (robosuite)")
+    p.add_argument("--noise", type=float, default=0.0, help="target pose noise std (m)")
+    p.add_argument("--video", default=None, help="mp4 of the first episode (robosuite)")
+    p.add_argument("--json", default=None, help="also write the JSON summary here")
     a = p.parse_args(argv)
     from genjax.deploy.plan.llm import plan_task
 
@@ -33,9 +42,27 @@ def main(argv: list[str]) -> int:
                           "pruned": [[x.step.target, x.step.condition, x.reason]
                                      for x in out.pruned]}))  # fmt: skip
         return 0
+    if a.task.startswith("robosuite:"):
+        from genjax.deploy.plan import robosuite_scene as R
+
+        name = a.task.partition(":")[2]
+        if name not in R.TASKS:
+            p.error(f"--task {a.task!r}: robosuite tasks with a PSL mapping: {sorted(R.TASKS)}")
+        try:
+            out = R.run(name, a.episodes, a.seed, a.noise, a.skills, a.video, a.backend,
+                        log=lambda m: print(m, file=sys.stderr))  # fmt: skip
+        except NotImplementedError as e:
+            p.error(str(e))
+        text = json.dumps(out)
+        if a.json:
+            tmp = f"{a.json}.tmp{os.getpid()}"
+            with open(tmp, "w") as f:
+                f.write(text)
+            os.replace(tmp, a.json)
+        print(text)
+        return 0
     if a.task != "tabletop-pick-place":
-        p.error(f"--task {a.task!r}: only tabletop-pick-place runs on CPU here "
-                "(robosuite replay is not implemented)")  # fmt: skip
+        p.error(f"--task {a.task!r}: tabletop-pick-place or robosuite:<Task>")
     from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
 
     pipe = PSLPipeline(TabletopScene(), task=a.task, backend=a.backend, timeout=a.timeout,

@@ -167,6 +167,16 @@ class TabletopScene:
         self.q_target, self.gripper = np.asarray(q_target, float), float(gripper)
         self._physics(self.cfg.substeps)
 
+    def move_tcp(self, dpos: np.ndarray, gripper: float, sequencer: Sequencer) -> None:
+        """One local-policy step: TCP position delta [3] (m) by IK to joint targets, gripper
+        opening per finger (m)."""
+        q, _ = sequencer.ik(self.q_target, self.tcp() + dpos, sequencer.down_rot)
+        self.act(q, gripper)
+
+    def object_half(self, label: str, points: np.ndarray) -> float:
+        """Half height (m) of a held object, for placing it (the cube's known size here)."""
+        return self.cfg.cube_half
+
     def success(self) -> bool:
         """True poses: cube resting on the plate (centre within the plate, bottom on its top)
         and released (fingers open wider than the cube)."""
@@ -176,6 +186,14 @@ class TabletopScene:
         on = np.all(np.abs(c[:2] - p[:2]) <= np.asarray(h[:2]))
         z_ok = abs(c[2] - (2 * h[2] + self.cfg.cube_half)) < 0.01
         return bool(on and z_ok and self.finger_opening > self.cfg.cube_half + 0.003)
+
+
+def pose_noise(seed: int, stage: int, sigma: float) -> np.ndarray | None:
+    """Target-position noise [3] (m) of one stage: N(0, sigma^2 I), reproducible per (seed,
+    stage); None when sigma is 0 (thesis pose-noise ablation)."""
+    if sigma <= 0:
+        return None
+    return np.random.default_rng([seed, stage, 7]).normal(0.0, sigma, 3)
 
 
 class LocalPolicy(Protocol):
@@ -190,11 +208,27 @@ class ScriptedLocalPolicy:
     """Top-down grasp (descend onto the estimated centre, close, lift) and place (lower the
     held object onto the estimated region, open, retreat), from estimated poses only."""
 
-    def __init__(self, max_delta: float = 0.03, close_steps: int = 3, lift: float = 0.08):
+    def __init__(self, max_delta: float = 0.03, close_steps: int = 3, lift: float = 0.08,
+                 until_closed: int = 0, release_steps: int = 3,
+                 align_xy: float = 0.0, latch: bool = False,
+                 close_at: float = 0.008, max_depth: float | None = None):  # fmt: skip
+        """`until_closed` > 0: keep closing after `close_steps` until the fingers stop moving
+        (< 0.5 mm per step), at most `until_closed` steps (grippers that close slowly,
+        e.g. robosuite's Panda: ~8 steps of 20 Hz from open to closed). `align_xy` > 0: the
+        grasp approach descends only once the TCP is within that xy distance (m). `latch`:
+        the grasp goal freezes when the descent starts (the descending hand occludes the
+        object, which drags a visible-surface mean down); the place goal at the first step.
+        `close_at`: distance (m) to the grasp goal at which the fingers start closing;
+        `max_depth`: the TCP goes at most this far (m) below the object's top (the palm
+        stays above a tall object)."""
         self.max_delta, self.close_steps, self.lift = max_delta, close_steps, lift
+        self.until_closed, self.release_steps = until_closed, release_steps
+        self.align_xy, self.latch, self.close_at = align_xy, latch, close_at
+        self.max_depth = max_depth
 
     def reset(self, condition: str) -> None:
         self.condition, self.phase, self.count = condition, "approach", 0
+        self.last_opening, self.goal, self.descending = None, None, False
 
     def _toward(self, tcp, goal):
         d = np.asarray(goal) - tcp
@@ -206,25 +240,43 @@ class ScriptedLocalPolicy:
         if self.condition == "grasp":
             obj = obs["object_pos"]
             goal = np.array([obj[0], obj[1], obj[2] - 0.012])
+            if self.max_depth is not None and len(obs["object_points"]):
+                goal[2] = max(goal[2], float(obs["object_points"][:, 2].max()) - self.max_depth)
+            if self.latch:  # follow the estimate until the descent starts, then freeze it
+                self.goal = goal if self.goal is None or not self.descending else self.goal
+                goal = self.goal
             if self.phase == "approach":
-                if np.linalg.norm(goal - tcp) < 0.008:
+                if np.linalg.norm(goal - tcp) < self.close_at:
                     self.phase = "close"
+                if self.align_xy and np.linalg.norm(goal[:2] - tcp[:2]) > self.align_xy:
+                    goal = np.array([goal[0], goal[1], tcp[2]])  # align above, then descend
+                else:
+                    self.descending = True
                 return self._toward(tcp, goal), 0.04
             if self.phase == "close":
                 self.count += 1
-                if self.count >= self.close_steps:
+                o, last = obs["opening"], self.last_opening
+                self.last_opening = o
+                still = last is not None and last - o < 5e-4
+                if self.count >= self.close_steps and (
+                    not self.until_closed or still or self.count >= self.until_closed
+                ):
                     self.phase, self.lift_from = "lift", tcp.copy()
                 return np.zeros(3), 0.0
             return self._toward(tcp, self.lift_from + [0, 0, self.lift]), 0.0
         if self.condition == "place":
             tgt, obj = obs["target_pos"], obs["object_pos"]
             goal_obj = np.array([tgt[0], tgt[1], obs["target_top"] + obs["object_half"] + 0.01])
+            if self.latch:  # the arm and the held object occlude the region as they arrive
+                self.goal = goal_obj if self.goal is None else self.goal
+                goal_obj = self.goal
             if self.phase == "approach":
-                if np.linalg.norm(goal_obj - obj) < 0.01:
+                if np.linalg.norm(goal_obj - obj) < (0.02 if self.latch else 0.01):
                     self.phase = "release"
                 return self._toward(tcp, tcp + (goal_obj - obj)), 0.0
             self.count += 1
-            return (np.zeros(3) if self.count < 3 else np.array([0, 0, 0.02])), 0.04
+            up = np.array([0, 0, 0.02])
+            return (np.zeros(3) if self.count < self.release_steps else up), 0.04
         raise ValueError(f"condition: scripted policy has no {self.condition!r} behaviour")
 
 
@@ -252,17 +304,37 @@ class PSLPipeline:
     def __init__(self, scene: TabletopScene, policy: LocalPolicy | None = None,
                  task: str = "tabletop-pick-place", backend: str = "cached",
                  timeout: int = S.STAGE_TIMEOUT, seq_cfg: SequencerConfig | None = None,
-                 neural_mp: str | None = None):  # fmt: skip
-        self.scene, self.timeout = scene, timeout
+                 neural_mp: str | None = None, noise: float = 0.0,
+                 retreat: int = 0):  # fmt: skip
+        """Any scene with TabletopScene's interface plugs in (`robosuite_scene.RobosuiteScene`
+        brings its own `segmenter`, `kinematics`, `down_rot`, `regions`). `noise`: std (m) of
+        the zero-mean Gaussian added to each stage's estimated target position before
+        sequencing (the thesis pose-noise ablation). `retreat` > 0: when a stage's start
+        state is in collision, up to that many 3 cm TCP rises (outside the stage's steps)
+        before one replanning."""
+        self.scene, self.timeout, self.noise = scene, timeout, float(noise)
+        self.retreat = int(retreat)
         self.policy = policy or ScriptedLocalPolicy()
-        self.plan: ParsedPlan = plan_task(task, tuple(scene.OBJECTS), backend=backend)
-        self.segmenter = P.SimSegmenter(scene.model, scene.OBJECTS)
-        scene.reset(0)
-        _, down = self._fk(scene.home)
-        self.sequencer = Sequencer(
-            self.segmenter, seq_cfg or SequencerConfig(), down_rot=down, neural_mp=neural_mp
+        self.plan: ParsedPlan = plan_task(
+            getattr(scene, "PLAN", task), tuple(scene.OBJECTS), backend=backend
         )
+        self.segmenter = getattr(scene, "segmenter", None) or P.SimSegmenter(
+            scene.model, scene.OBJECTS
+        )
+        scene.reset(0)
+        down = getattr(scene, "down_rot", None)
+        if down is None:
+            _, down = self._fk(scene.home)
+        if seq_cfg is None:  # a scene may bring its own sequencer settings (its base frame)
+            seq_cfg = getattr(scene, "seq_cfg", None) or SequencerConfig()
+        self.sequencer = Sequencer(
+            self.segmenter, seq_cfg, getattr(scene, "kinematics", None),
+            down_rot=down, neural_mp=neural_mp,
+        )  # fmt: skip
+        self.sequencer.offsets.update(getattr(scene, "OFFSETS", {}))
         self.grasp, self.place = S.GraspCondition(), S.PlaceCondition()
+        self.in_region = S.InRegionCondition()
+        self.regions = tuple(getattr(scene, "REGIONS", ()))
         self.held: str | None = None
 
     def _fk(self, q):
@@ -277,10 +349,10 @@ class PSLPipeline:
         pos, pts = self.sequencer.estimate(frames, label)
         hand = sc.hand_pose()
         obs = dict(tcp=sc.tcp(), object_pos=pos, object_points=pts, hand=hand,
-                   opening=sc.finger_opening, object_half=sc.cfg.cube_half)  # fmt: skip
+                   opening=sc.finger_opening, object_half=sc.object_half(label, pts))  # fmt: skip
         if step.condition == "place":
             tpos, tpts = self.sequencer.estimate(frames, step.target)
-            obs.update(target_pos=tpos, target_top=float(tpts[:, 2].max()))
+            obs.update(target_pos=tpos, target_top=float(tpts[:, 2].max()), target_points=tpts)
         return obs
 
     def _done(self, step, obs, start) -> bool:
@@ -289,6 +361,8 @@ class PSLPipeline:
             return self.grasp(start, obs["object_pos"], obs["object_points"], *obs["hand"],
                               obs["opening"])  # fmt: skip
         if step.condition == "place":
+            if step.target in self.regions:  # a container region: inside its box, released
+                return self.in_region(obs["object_pos"], obs["target_points"]) and not caged
             bottom = obs["object_pos"][2] - obs["object_half"]
             pos = np.array([*obs["object_pos"][:2], bottom])
             return self.place(pos, obs["target_pos"], obs["target_top"]) and not caged
@@ -298,11 +372,24 @@ class PSLPipeline:
         sc = self.scene
         sc.reset(seed)
         self.held, reports = None, []
-        for step in self.plan.steps:
+        for i, step in enumerate(self.plan.steps):
             frames = sc.frames()
             hand = sc.hand_pose()
+            noise = pose_noise(seed, i, self.noise)
+            # a scene may choose the stage's TCP rotation (e.g. a yawed top-down grasp)
+            rot = sc.stage_rot(step, frames) if hasattr(sc, "stage_rot") else None
             reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
-                                         held=self.held, hand_pose=hand)  # fmt: skip
+                                         held=self.held, hand_pose=hand,
+                                         target_noise=noise, target_rot=rot)  # fmt: skip
+            if reach.status == "invalid start" and self.retreat:
+                # start-state recovery: a held object or the fingers graze the cloud after
+                # the last stage (e.g. a flat object just off the floor); rise and replan
+                for _ in range(self.retreat):
+                    sc.move_tcp(np.array([0.0, 0.0, 0.03]), sc.gripper, self.sequencer)
+                frames, hand = sc.frames(), sc.hand_pose()
+                reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
+                                             held=self.held, hand_pose=hand,
+                                             target_noise=noise, target_rot=rot)  # fmt: skip
             if reach.path is None:
                 reports.append(StageReport(step.target, step.condition, reach.status, 0, False))
                 break
@@ -318,8 +405,7 @@ class PSLPipeline:
                 if clock.tick():
                     break
                 dpos, grip = self.policy(obs)
-                q, _ = self.sequencer.ik(sc.q_target, sc.tcp() + dpos, self.sequencer.down_rot)
-                sc.act(q, grip)
+                sc.move_tcp(dpos, grip, self.sequencer)
             if not done:  # a last look after the final action
                 done = self._done(step, self._obs(sc.frames(), step), start)
             reports.append(StageReport(step.target, step.condition, reach.status,
@@ -329,5 +415,7 @@ class PSLPipeline:
                 break
             self.held = step.target if step.condition == "grasp" else None
         n_done = sum(r.completed for r in reports)
+        if n_done == len(self.plan.steps) and hasattr(sc, "finish"):
+            sc.finish(self.sequencer)  # e.g. withdraw the hand before the task's own check
         return EpisodeReport(sc.success() and n_done == len(self.plan.steps), n_done,
                              len(self.plan.steps), tuple(reports), self.plan.pruned)  # fmt: skip

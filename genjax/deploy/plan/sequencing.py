@@ -46,6 +46,7 @@ class SequencerConfig:
         seed=7,
     )
     ik_tolerance: float = 0.02  # m + rad: larger final IK error fails the stage target
+    grasp_clearance: float | None = None  # m above the object's top for the pre-grasp TCP
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +94,7 @@ class Sequencer:
         self.kin = kinematics or default_kinematics()
         self._ik = jax.jit(functools.partial(self.kin.ik, iters=100))
         self.down_rot = down_rot
+        self.offsets = dict(OFFSETS)  # a scene may override per condition
         self._nmp = None
         if neural_mp:
             from genjax.neural_mp import NeuralMPPlanner
@@ -114,12 +116,20 @@ class Sequencer:
         return np.asarray(q, np.float64), float(err)
 
     def reach(self, frames, q, label: str, condition: str, held: str | None = None,
-              hand_pose=None, target_rot=None) -> Reach:  # fmt: skip
+              hand_pose=None, target_rot=None, target_noise=None) -> Reach:  # fmt: skip
         """Plans from joints `q` [7] to the region of `label` for `condition`. `held`: label
         of a grasped object (removed from the scene, its hull joins the robot); `hand_pose`:
-        (pos [3], rot [3, 3]) of the hand, needed with `held`."""
-        obj_pos, _ = self.estimate(frames, label)
-        target = obj_pos + np.asarray(OFFSETS[condition])
+        (pos [3], rot [3, 3]) of the hand, needed with `held`; `target_noise` [3] (m) is
+        added to the estimated position (the thesis pose-noise ablation)."""
+        obj_pos, obj_pts = self.estimate(frames, label)
+        if target_noise is not None:
+            obj_pos = obj_pos + np.asarray(target_noise, float)
+        target = obj_pos + np.asarray(self.offsets[condition])
+        if condition == "grasp" and self.cfg.grasp_clearance is not None:
+            # tall objects: the pre-grasp TCP stays `grasp_clearance` above the object's top
+            dz = 0.0 if target_noise is None else float(np.asarray(target_noise)[2])
+            top = float(obj_pts[:, 2].max()) + dz
+            target[2] = max(target[2], top + self.cfg.grasp_clearance)
         rot = self.down_rot if target_rot is None else target_rot
         q_goal, err = self.ik(q, target, rot)
         if err > self.cfg.ik_tolerance:

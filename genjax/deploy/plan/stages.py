@@ -3,7 +3,8 @@ Termination Details"), computed from estimated poses, plus the per-stage timeout
 
 grasp: the object's estimated position rose by `lift` since the stage began AND the gripper
   cages it (enough object points inside the closed fingers' box in the hand frame and the
-  fingers not closed on nothing); place: the object within a region around the target;
+  fingers not closed on nothing); place: the object within a region around the target (or,
+  for a container region such as a bin quadrant, inside the region's points' box);
 push: moved `distance` forward (xy, along a direction) from the stage's start; open/close:
   door angle (from the handle pose relative to the hinge) or drawer/slide opening against a
   threshold; turn: the knob's principal axis (PCA of its points) away from vertical.
@@ -57,6 +58,26 @@ class PlaceCondition:
         dxy = float(np.linalg.norm(np.asarray(obj_pos[:2]) - np.asarray(target_pos[:2])))
         dz = float(obj_pos[2]) - top
         return dxy <= self.xy_radius and self.z_above[0] <= dz <= self.z_above[1]
+
+
+@dataclasses.dataclass(frozen=True)
+class InRegionCondition:
+    """Place into a container region (a bin quadrant): the object's estimated position inside
+    the xy bounding box of the region's points (shrunk by `inset`) and between the region's
+    lowest point - `below` and its highest point + `above` (m)."""
+
+    inset: float = 0.01
+    below: float = 0.01
+    above: float = 0.02
+
+    def __call__(self, obj_pos, region_points) -> bool:
+        pts = np.asarray(region_points, float)
+        if len(pts) == 0:
+            return False
+        lo, hi = pts.min(0), pts.max(0)
+        p = np.asarray(obj_pos, float)
+        in_xy = bool(np.all(p[:2] >= lo[:2] + self.inset) and np.all(p[:2] <= hi[:2] - self.inset))
+        return in_xy and lo[2] - self.below <= p[2] <= hi[2] + self.above
 
 
 @dataclasses.dataclass(frozen=True)

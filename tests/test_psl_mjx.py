@@ -1,0 +1,350 @@
+"""PSL in MJX (`envs_mjx.psl_tasks`): jit+vmap shapes, traced stage conditions (goldens and
+agreement with the CPU `genjax.deploy.plan.stages`), the stage clock (advance on condition /
+on timeout, episode end), IK sequencing (TCP at the pre-pose, a held cube carried along), and
+a scripted solution of `psl_pick_place` with real MJX physics."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs_mjx
+from envs_mjx.core.config import ConfigError
+from envs_mjx.psl_tasks import (
+    PslTaskConfig,
+    caged,
+    grasp_condition,
+    place_region,
+)
+from envs_mjx.raps_tasks import TCP_DOWN
+from experiments.psl import EXPERIMENTS
+from genjax.deploy.plan.stages import STAGE_TIMEOUT, GraspCondition, PlaceCondition
+
+G, P = GraspCondition(), PlaceCondition()
+EYE = np.eye(3, dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def pp():
+    """psl_pick_place without pre-pose noise, its jitted reset and one reset state."""
+    env = envs_mjx.make("psl_pick_place", approach_noise=0.0)
+    reset = jax.jit(jax.vmap(env.reset))
+    s = reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    return env, s
+
+
+@pytest.fixture(scope="module")
+def nut_env():
+    return envs_mjx.make("psl_nut_peg", approach_noise=0.0)
+
+
+@pytest.fixture(scope="module")
+def nut(nut_env):
+    """psl_nut_peg and a batch of two reset states (slow tests only: one more compile)."""
+    return nut_env, jax.jit(jax.vmap(nut_env.reset))(jax.random.split(jax.random.PRNGKey(3), 2))
+
+
+def _world(s, i=0):
+    return jax.tree.map(lambda x: x[i], s)
+
+
+def _cube_box_points(half=0.02, n=5):
+    ax = np.linspace(-half, half, n)
+    g = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    return g[np.any(np.isclose(np.abs(g), half), axis=1)].astype(np.float32)
+
+
+# Traced conditions ------------------------------------------------------------------------
+
+
+def test_thresholds_come_from_cpu_stages():
+    cfg = PslTaskConfig()
+    assert cfg.stage_timeout == STAGE_TIMEOUT == 25
+    env_g, env_p = GraspCondition(), PlaceCondition()
+    assert (env_g.lift, env_p.xy_radius) == (G.lift, P.xy_radius)
+
+
+def test_grasp_condition_goldens():
+    """Hand at the origin, identity frame: the cage box is |x| <= 0.012, |y| <= opening +
+    0.005, |z - 0.09| <= 0.03. A 4 cm cube centred at hand z 0.10 with fingers at 0.013 per
+    finger: the 3 x 3 point columns |x|, |y| <= 0.01 of its top and bottom faces are inside
+    (18 >= 5) -> caged; lifted 3.5 cm -> grasp. Same cube 5 cm to the side -> not caged."""
+    pts = _cube_box_points() + np.array([0.0, 0.0, 0.10], np.float32)
+    start = jnp.array([0.0, 0.0, 0.065])
+    obj = jnp.array([0.0, 0.0, 0.10])
+    hp, hr = jnp.zeros(3), jnp.asarray(EYE)
+    assert bool(caged(G, pts, hp, hr, jnp.asarray(0.013)))
+    assert bool(grasp_condition(G, start, obj, pts, hp, hr, jnp.asarray(0.013)))
+    # lifted only 2 cm (< lift 3 cm)
+    assert not bool(grasp_condition(G, obj - jnp.array([0, 0, 0.02]), obj, pts, hp, hr, 0.013))
+    # lifted but outside the fingers (5 cm along hand x)
+    side = pts + np.array([0.05, 0.0, 0.0], np.float32)
+    assert not bool(grasp_condition(G, start, obj + jnp.array([0.05, 0, 0]), side, hp, hr, 0.013))
+    # fingers closed on nothing (opening < min_opening 2 mm)
+    assert not bool(caged(G, pts, hp, hr, jnp.asarray(0.001)))
+
+
+def test_traced_conditions_agree_with_cpu_stages():
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        pts = rng.uniform(-0.05, 0.05, (60, 3)).astype(np.float32) + [0, 0, 0.09]
+        hp = rng.uniform(-0.01, 0.01, 3).astype(np.float32)
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)) * 0.1 + np.eye(3))
+        opening = float(rng.uniform(0.0, 0.04))
+        ref = G.caged(pts, hp, q, opening)
+        got = bool(
+            caged(G, jnp.asarray(pts), jnp.asarray(hp), jnp.asarray(q, jnp.float32), opening)
+        )
+        assert got == ref
+        obj = rng.uniform([-0.08, -0.08, -0.02], [0.08, 0.08, 0.08]).astype(np.float32)
+        tgt = np.array([0.0, 0.0, 0.01], np.float32)
+        assert bool(place_region(P, obj, tgt, 0.01)) == P(obj, tgt, 0.01)
+
+
+def test_place_region_goldens():
+    t = jnp.array([0.5, 0.15, 0.0])
+    top = 0.01  # plate top
+    assert bool(place_region(P, jnp.array([0.52, 0.16, 0.012]), t, top))  # on the plate
+    assert not bool(place_region(P, jnp.array([0.57, 0.15, 0.012]), t, top))  # 7 cm off
+    assert not bool(place_region(P, jnp.array([0.5, 0.15, 0.09]), t, top))  # 8 cm above
+
+
+# Envs: shapes, constructed states ---------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_pick_place_jit_vmap_step_shapes_finite(pp):
+    env, s = pp
+    assert env.observation_size == 26 and env.action_size == 7 and env.episode_length == 50
+    assert s.obs.shape == (2, 26) and bool(jnp.all(jnp.isfinite(s.obs)))
+    step = jax.jit(jax.vmap(env.step))
+    a = jax.random.uniform(jax.random.PRNGKey(1), (2, 7), minval=-1, maxval=1)
+    s2 = step(s, a)
+    s2 = step(s2, a)
+    assert s2.obs.shape == (2, 26)
+    for x in (s2.obs, s2.reward, s2.data.qpos):
+        assert bool(jnp.all(jnp.isfinite(x)))
+    assert np.asarray(s2.info["stage_t"]).tolist() == [2, 2]
+    assert {"reward/reach", "reward/carry", "reward/bonus", "success"} <= set(s2.metrics)
+    # one-hot stage 0 is the last-but-one ... last entries of the observation
+    np.testing.assert_array_equal(np.asarray(s2.obs[:, -2:]), [[1, 0], [1, 0]])
+
+
+@pytest.mark.slow
+def test_nut_reset_jit_vmap_shapes_finite(nut):
+    nut, s = nut
+    assert s.obs.shape == (2, nut.observation_size) == (2, 26)
+    assert bool(jnp.all(jnp.isfinite(s.obs))) and bool(jnp.all(jnp.isfinite(s.data.qpos)))
+    # sequenced to 6 cm above the handle, fingers open, gripper down
+    tcp, r = jax.vmap(lambda q: nut.kin.fk(q[nut.kin.qpos_adr]))(s.data.qpos)
+    g = jax.vmap(nut.grasp_point)(s.data)
+    np.testing.assert_allclose(np.asarray(tcp - g), [[0, 0, 0.06]] * 2, atol=0.005)
+    assert float(jnp.min(r[:, 2, 2])) < -0.99
+
+
+def test_pick_place_reset_jit_vmap_shapes_finite(pp):
+    env, s = pp
+    assert env.observation_size == 26 and env.action_size == 7 and env.episode_length == 50
+    assert s.obs.shape == (2, 26) and bool(jnp.all(jnp.isfinite(s.obs)))
+    assert bool(jnp.all(jnp.isfinite(s.data.qpos)))
+    np.testing.assert_array_equal(np.asarray(s.obs[:, -2:]), [[1, 0], [1, 0]])  # stage 0
+    # sequenced to 6 cm above the cube, fingers open, gripper down
+    tcp, r = jax.vmap(lambda q: env.kin.fk(q[env.kin.qpos_adr]))(s.data.qpos)
+    g = jax.vmap(env.grasp_point)(s.data)
+    np.testing.assert_allclose(np.asarray(tcp - g), [[0, 0, 0.06]] * 2, atol=0.005)
+    assert float(jnp.min(r[:, 2, 2])) < -0.99
+    np.testing.assert_allclose(np.asarray(s.data.qpos[:, env._finger_qadr]), 0.04)
+    # per-world randomisation: the two worlds differ
+    assert float(jnp.linalg.norm(s.info["stage_start"][0] - s.info["stage_start"][1])) > 1e-3
+
+
+def _set_obj(env, data, pos, quat=(1.0, 0.0, 0.0, 0.0)):
+    a = env._obj_qadr
+    qpos = data.qpos.at[a : a + 3].set(jnp.asarray(pos)).at[a + 3 : a + 7].set(jnp.asarray(quat))
+    return data.replace(qpos=qpos)
+
+
+def test_env_conditions_on_constructed_states(pp):
+    env, s = pp
+    d = _world(s).data
+    tcp, _ = env.kin.fk(d.qpos[env.kin.qpos_adr])
+    # cube at the TCP (between the pads) with the fingers on it, 4 cm above its start
+    start = jnp.asarray(_world(s).info["stage_start"])
+    held = _set_obj(env, d, tcp).replace(
+        qpos=_set_obj(env, d, tcp).qpos.at[env._finger_qadr].set(0.013)
+    )
+    assert bool(env.is_caged(held))
+    assert bool(env.grasp_done(held, tcp - jnp.array([0.0, 0.0, 0.04])))
+    assert not bool(env.grasp_done(held, tcp - jnp.array([0.0, 0.0, 0.01])))  # not lifted
+    beside = _set_obj(env, held, tcp + jnp.array([0.06, 0.0, 0.0]))
+    assert not bool(env.grasp_done(beside, start))  # lifted but outside the fingers
+    # resting on the plate, hand far above -> placed; 8 cm beside the plate -> not
+    t = env.target_pos(d)
+    on = _set_obj(env, d, t + jnp.array([0.01, -0.01, 0.01 + env.HALF]))
+    assert bool(env.place_done(on))
+    off = _set_obj(env, d, t + jnp.array([0.08, 0.0, env.HALF]))
+    assert not bool(env.place_done(off))
+
+
+def test_nut_around_peg_condition(nut_env):
+    nut = nut_env
+    t = jnp.array([0.55, 0.12, 0.0])  # peg base on the table
+    d = nut._data0.replace(mocap_pos=nut._data0.mocap_pos.at[nut._target_mocap].set(t))
+    # (the arm at qpos0 points straight up: nothing is in its fingers)
+    down = t + jnp.array([0.004, -0.003, nut.RING_HALF_Z])  # nut on the table, peg in the hole
+    assert bool(nut.place_done(_set_obj(nut, d, down)))
+    beside = t + jnp.array([0.045, 0.0, nut.RING_HALF_Z])  # in the 5 cm region, not around it
+    assert not bool(nut.place_done(_set_obj(nut, d, beside)))
+    on_top = t + jnp.array([0.0, 0.0, 2 * nut.PEG_HALF_Z + 0.03])  # hovering over the peg top
+    assert not bool(nut.place_done(_set_obj(nut, d, on_top)))
+
+
+# Stage clock + sequencing -----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def advance(pp):
+    env, _ = pp
+    return jax.jit(env.advance)
+
+
+def test_timed_out_grasp_sequences_to_place_prepose_without_carry(pp, advance):
+    env, s = pp
+    w = _world(s)
+    info = {**w.info, "stage_t": jnp.asarray(STAGE_TIMEOUT - 1, jnp.int32)}
+    data, info, done, timed_out = advance(w.data, info, jnp.asarray(False))
+    assert int(info["stage"]) == 1 and int(info["stage_t"]) == 0 and int(info["stages_met"]) == 0
+    assert not bool(done) and bool(timed_out)
+    # nothing held: TCP 6 cm above the place point (plate top + cube half), gripper down
+    tcp, r = env.kin.fk(data.qpos[env.kin.qpos_adr])
+    want = env._place_point(data) + jnp.array([0.0, 0.0, 0.06])
+    assert float(jnp.linalg.norm(tcp - want)) < 0.004, (tcp, want)
+    assert float(jnp.linalg.norm(r - jnp.asarray(TCP_DOWN))) < 0.02
+    assert float(jnp.max(jnp.abs(data.qvel))) == 0.0
+    # the cube stays where it was
+    np.testing.assert_allclose(env.object_pose(data)[0], env.object_pose(w.data)[0], atol=1e-6)
+
+
+def test_sequencing_carries_the_held_cube(pp, advance):
+    env, s = pp
+    w = _world(s)
+    d = w.data
+    tcp0, _ = env.kin.fk(d.qpos[env.kin.qpos_adr])
+    d = _set_obj(env, d, tcp0 + jnp.array([0.0, 0.0, 0.003]))
+    d = d.replace(qpos=d.qpos.at[env._finger_qadr].set(0.013))
+    data, info, done, timed_out = advance(d, w.info, jnp.asarray(True))  # grasp met
+    assert int(info["stage"]) == 1 and int(info["stage_t"]) == 0 and int(info["stages_met"]) == 1
+    assert not bool(done) and not bool(timed_out)
+    tcp1, _ = env.kin.fk(data.qpos[env.kin.qpos_adr])
+    obj1, _ = env.object_pose(data)
+    np.testing.assert_allclose(np.asarray(obj1 - tcp1), [0.0, 0.0, 0.003], atol=1e-3)
+    want = env._place_point(data) + jnp.array([0.0, 0.0, 0.06])  # the held cube 6 cm above
+    assert float(jnp.linalg.norm(obj1 - want)) < 0.005, (obj1, want)
+    assert bool(env.is_caged(data))  # still between the fingers
+    np.testing.assert_allclose(info["stage_start"], obj1, atol=1e-6)
+
+
+def test_advance_on_timeout_and_episode_end(pp, advance):
+    env, s = pp
+    w = _world(s)
+    info = {**w.info, "stage_t": jnp.asarray(STAGE_TIMEOUT - 2, jnp.int32)}
+    _, i1, done, to = advance(w.data, info, jnp.asarray(False))
+    assert int(i1["stage"]) == 0 and int(i1["stage_t"]) == STAGE_TIMEOUT - 1 and not bool(to)
+    _, i2, done, to = advance(w.data, i1, jnp.asarray(False))
+    assert int(i2["stage"]) == 1 and int(i2["stage_t"]) == 0 and bool(to) and not bool(done)
+    assert int(i2["stages_met"]) == 0  # a timed-out stage counts as failed
+    _, i3, done, to = advance(w.data, i2, jnp.asarray(True))  # last stage met -> episode ends
+    assert bool(done) and not bool(to) and int(i3["stage"]) == 1
+
+
+def test_config_validation_and_presets():
+    with pytest.raises(ConfigError, match="stage_timeout"):
+        envs_mjx.make("psl_pick_place", stage_timeout=0)
+    with pytest.raises(ConfigError, match="kp"):
+        dataclasses.replace(PslTaskConfig(), kp=(1.0,))
+    for name, mod in EXPERIMENTS.items():
+        assert mod.ENV == name
+        p = mod.presets()
+        assert p["full"]["ppo"]["num_envs"] >= 2048 and p["quick"]["ppo"]["num_envs"] <= 64
+        assert p["full"]["ppo"]["unroll_length"] == STAGE_TIMEOUT
+
+
+# Scripted solution ------------------------------------------------------------------------
+
+
+def scripted_policy(env, lift_below: float, retract_above: float, gain: float):
+    """State-based script: grasp = descend to the grasp point with open fingers, close, lift
+    once the fingers stop on the object (per-finger opening < `lift_below`); place = lower
+    the held object to the place point, open until the fingers clear it (per-finger opening
+    > `retract_above`), retract up."""
+    sc = env.config.pos_action_scale
+    up = jnp.array([0.0, 0.0, 1.0])
+
+    def act(s):
+        d = s.data
+        tcp, _ = env.kin.fk(d.qpos[env.kin.qpos_adr])
+        obj, _ = env.object_pose(d)
+        op = env.opening(d)
+        e0 = env.grasp_point(d) - tcp
+        descend = (op > 0.035) & (e0[2] < -0.006)
+        lift = jnp.where(op < lift_below, up, 0.0 * up)
+        dpos0 = jnp.where(descend, jnp.clip(e0 / sc * gain, -1, 1), lift)
+        e1 = env._place_point(d) - obj
+        lower = (op < 0.03) & (e1[2] < -0.006)
+        retract = jnp.where(op > retract_above, up, 0.0 * up)
+        dpos1 = jnp.where(lower, jnp.clip(e1 / sc * gain, -1, 1), retract)
+        first = s.info["stage"] == 0
+        dpos = jnp.where(first, dpos0, dpos1)
+        grip = jnp.where(first, jnp.where(descend, 1.0, -1.0), jnp.where(lower, -1.0, 1.0))
+        return jnp.concatenate([dpos, jnp.zeros(3), grip[None]])
+
+    return act
+
+
+def run_scripted(env, lift_below, retract_above, gain, n, seed):
+    act = jax.vmap(scripted_policy(env, lift_below, retract_above, gain))
+    step = jax.jit(lambda s: jax.vmap(env.step)(s, act(s)))
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), n))
+    done = np.zeros(n)
+    succ, comp = np.zeros(n), np.zeros(n)
+    for _ in range(env.episode_length):
+        s = step(s)
+        alive = 1.0 - done
+        succ += alive * np.asarray(s.metrics["success"])
+        comp += alive * np.asarray(s.metrics["stage_complete"])
+        done = np.maximum(done, np.asarray(s.done))
+    return succ, comp, done
+
+
+@pytest.mark.slow
+def test_scripted_pick_place_succeeds():
+    env = envs_mjx.make("psl_pick_place")
+    succ, comp, done = run_scripted(env, 0.017, 0.035, 2.0, 16, 1)
+    assert done.all()  # every episode ended by its last stage within 2 x 25 steps
+    assert succ.sum() >= 13, (succ, comp)  # measured 15/16
+    assert (comp[succ > 0] == 2).all()
+
+
+@pytest.mark.slow
+def test_scripted_nut_peg_succeeds(nut):
+    """Grasp the handle (4 cm wide, like the cube), lift, lower the ring over the peg."""
+    env, _ = nut
+    succ, comp, done = run_scripted(env, 0.017, 0.025, 5.0, 8, 1)  # 4/4 on a 4-world batch
+    assert done.all()
+    assert succ.sum() >= 6, (succ, comp)
+
+
+@pytest.mark.slow
+def test_nut_peg_jit_vmap_step_finite(nut):
+    nut, s = nut
+    step = jax.jit(jax.vmap(nut.step))
+    a = jax.random.uniform(jax.random.PRNGKey(6), (2, 7), minval=-1, maxval=1)
+    for _ in range(3):
+        s = step(s, a)
+    for x in (s.obs, s.reward, s.data.qpos):
+        assert bool(jnp.all(jnp.isfinite(x)))
+    assert s.obs.shape == (2, 26)

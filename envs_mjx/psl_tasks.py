@@ -60,9 +60,9 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.core.config import ConfigError, field
+from envs_mjx.core.config import field
 from envs_mjx.core.env import State, tree_where
-from envs_mjx.raps_tasks import TCP_DOWN, PandaTableTask
+from envs_mjx.raps_tasks import TCP_DOWN, PandaTableTask, PandaTaskConfig
 from envs_mjx.registry import register
 from envs_mjx.robots.panda.controller import delta_pose_target
 from envs_mjx.robots.panda.kinematics import mat_to_quat, quat_to_mat
@@ -74,30 +74,10 @@ GRASP, PLACE = 0, 1
 
 
 @dataclasses.dataclass(frozen=True)
-class PslTaskConfig:
-    """Configuration of the PSL MJX tasks (units: m, rad, s)."""
+class PslTaskConfig(PandaTaskConfig):
+    """Configuration of the PSL MJX tasks (units: m, rad, s); the Panda/controller fields are
+    `envs_mjx.raps_tasks.PandaTaskConfig`'s."""
 
-    impl: str = field(
-        "jax", doc="physics backend: MJX 'jax' or MuJoCo Warp 'warp'", choices=("jax", "warp")
-    )
-    robot_source: str = field(
-        "auto",
-        doc="Franka model source: auto|menagerie|gymnasium_robotics",
-        choices=("auto", "menagerie", "gymnasium_robotics"),
-    )
-    ctrl_dt: float = field(0.04, doc="low-level control period (s)", low=1e-4)
-    n_substeps: int = field(4, doc="physics substeps per control step", low=1)
-    solver_iterations: int = field(4, doc="MuJoCo constraint-solver iterations", low=1)
-    ls_iterations: int = field(6, doc="MuJoCo line-search iterations", low=1)
-    pos_action_scale: float = field(0.05, doc="metres per unit action per step", low=1e-4)
-    rot_action_scale: float = field(0.2, doc="radians per unit action per step", low=1e-4)
-    kp: tuple[float, ...] = field(
-        (300.0, 300.0, 300.0, 50.0, 50.0, 50.0), doc="task-space stiffness [6]"
-    )
-    kd: tuple[float, ...] = field((34.0, 34.0, 34.0, 1.4, 1.4, 1.4), doc="task-space damping [6]")
-    tcp_start: tuple[float, ...] = field(
-        (0.45, 0.0, 0.25), doc="TCP position of the null-space home posture (m)"
-    )
     stage_timeout: int = field(
         STAGE_TIMEOUT, doc="low-level steps before a stage times out (thesis H_l = 25)", low=1
     )
@@ -121,13 +101,6 @@ class PslTaskConfig:
     )
     stage_bonus: float = field(5.0, doc="reward when a stage condition fires", low=0.0)
     reward_scale: float = field(0.1, doc="scale of the per-step reward", low=0.0)
-
-    def __post_init__(self):
-        for name in ("kp", "kd"):
-            if len(getattr(self, name)) != 6:
-                raise ConfigError(f"{name}: expected 6 values, got {getattr(self, name)!r}")
-        if len(self.tcp_start) != 3:
-            raise ConfigError(f"tcp_start: expected 3 values, got {self.tcp_start!r}")
 
 
 # Traced stage conditions (thresholds: genjax.deploy.plan.stages) -------------------------

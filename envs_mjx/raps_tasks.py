@@ -38,8 +38,8 @@ TCP_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], np.flo
 
 
 @dataclasses.dataclass(frozen=True)
-class RapsTaskConfig:
-    """Shared configuration of the RAPS replica tasks (units: m, rad, s)."""
+class PandaTaskConfig:
+    """Panda table-top task base (shared by the RAPS and PSL tasks; units: m, rad, s)."""
 
     impl: str = field(
         "jax", doc="physics backend: MJX 'jax' or MuJoCo Warp 'warp'", choices=("jax", "warp")
@@ -59,13 +59,9 @@ class RapsTaskConfig:
         (300.0, 300.0, 300.0, 50.0, 50.0, 50.0), doc="task-space stiffness [6]"
     )
     kd: tuple[float, ...] = field((34.0, 34.0, 34.0, 1.4, 1.4, 1.4), doc="task-space damping [6]")
-    tcp_start: tuple[float, ...] = field((0.45, 0.0, 0.25), doc="mean initial TCP position (m)")
-    tcp_noise: float = field(0.02, doc="uniform +- noise of the initial TCP position (m)", low=0.0)
-    object_noise: float = field(
-        0.03, doc="uniform +- xy noise of the cube / door base (m)", low=0.0
+    tcp_start: tuple[float, ...] = field(
+        (0.45, 0.0, 0.25), doc="TCP position of the home posture episodes start at or near (m)"
     )
-    dense_reward: bool = field(True, doc="add robosuite-style shaping terms to the sparse success")
-    reward_scale: float = field(0.05, doc="scale of the per-low-level-step reward", low=0.0)
 
     def __post_init__(self):
         for name in ("kp", "kd"):
@@ -73,6 +69,18 @@ class RapsTaskConfig:
                 raise ConfigError(f"{name}: expected 6 values, got {getattr(self, name)!r}")
         if len(self.tcp_start) != 3:
             raise ConfigError(f"tcp_start: expected 3 values, got {self.tcp_start!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RapsTaskConfig(PandaTaskConfig):
+    """Shared configuration of the RAPS replica tasks (units: m, rad, s)."""
+
+    tcp_noise: float = field(0.02, doc="uniform +- noise of the initial TCP position (m)", low=0.0)
+    object_noise: float = field(
+        0.03, doc="uniform +- xy noise of the cube / door base (m)", low=0.0
+    )
+    dense_reward: bool = field(True, doc="add robosuite-style shaping terms to the sparse success")
+    reward_scale: float = field(0.05, doc="scale of the per-low-level-step reward", low=0.0)
 
 
 class PandaTableTask(Env):
@@ -399,4 +407,4 @@ def ik_home(kin: PandaKinematics, tcp: np.ndarray) -> np.ndarray:
 
 register("raps_lift", RapsLiftEnv, RapsTaskConfig)
 register("raps_door", RapsDoorEnv, RapsTaskConfig)
-__all__ = ["RapsDoorEnv", "RapsLiftEnv", "RapsTaskConfig"]
+__all__ = ["PandaTaskConfig", "RapsDoorEnv", "RapsLiftEnv", "RapsTaskConfig"]

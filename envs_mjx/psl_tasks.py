@@ -6,7 +6,7 @@ Tasks: `psl_pick_place` (grasp a 4 cm cube, place it on a plate) and `psl_nut_pe
 square nut by its handle, lower it around a round peg; the nut is a ring of four boxes plus a
 handle box, MJX-friendly primitives only). Plan = ((grasp, object), (place, target)).
 
-Stage conditions are traced versions of `genjax.deploy.plan.stages` (the CPU PSL pipeline),
+Stage conditions are traced versions of `envs_mjx.core.stages` (the CPU PSL pipeline),
 with its dataclass thresholds as the single source of truth: grasp = object risen >= `lift`
 above its stage-start height AND caged (>= `min_points` of the object's surface key-points
 inside the finger box in the hand frame, fingers not closed on nothing); place = object bottom
@@ -62,13 +62,12 @@ from mujoco import mjx
 
 from envs_mjx.core.config import field
 from envs_mjx.core.env import State, tree_where
+from envs_mjx.core.stages import STAGE_TIMEOUT, GraspCondition, PlaceCondition
 from envs_mjx.raps_tasks import TCP_DOWN, PandaTableTask, PandaTaskConfig
 from envs_mjx.registry import register
-from envs_mjx.robots.panda.controller import delta_pose_target
 from envs_mjx.robots.panda.kinematics import mat_to_quat, quat_to_mat
 from envs_mjx.robots.panda.model import FINGER_MAX
 from envs_mjx.skills import _tabletop as tt
-from genjax.deploy.plan.stages import STAGE_TIMEOUT, GraspCondition, PlaceCondition
 
 GRASP, PLACE = 0, 1
 
@@ -103,7 +102,7 @@ class PslTaskConfig(PandaTaskConfig):
     reward_scale: float = field(0.1, doc="scale of the per-step reward", low=0.0)
 
 
-# Traced stage conditions (thresholds: genjax.deploy.plan.stages) -------------------------
+# Traced stage conditions (thresholds: envs_mjx.core.stages) -------------------------
 
 
 def caged(
@@ -472,11 +471,7 @@ class _PslTask(PandaTableTask):
     def policy_step(self, state: State, action: jax.Array) -> State:
         cfg = self.config
         info = state.info
-        data = state.data
-        p, r = self.kin.fk(data.qpos[self.kin.qpos_adr])
-        a = jnp.clip(action, -1.0, 1.0)
-        tp, tr = delta_pose_target(p, r, a[:6], cfg.pos_action_scale, cfg.rot_action_scale)
-        data = self._physics(data, tp, tr, FINGER_MAX * 0.5 * (a[6] + 1.0))
+        data = self.apply_action(state.data, action)
         stage = info["stage"]
         cond = self.stage_condition(data, stage, info["stage_start"])
         terms = self._terms(data, stage, info["stage_start"], cond)

@@ -146,6 +146,15 @@ class PandaTableTask(Env):
         raise NotImplementedError
 
     # Env -------------------------------------------------------------------
+    def apply_action(self, data, action: jax.Array):
+        """One low-level step of the protocol: action [7] in [-1, 1] = [dpos, drot, gripper]
+        -> impedance targets -> `n_substeps` of physics. Returns the new data."""
+        cfg = self.config
+        p, r = self.kin.fk(data.qpos[self.kin.qpos_adr])
+        a = jnp.clip(action, -1.0, 1.0)
+        tp, tr = delta_pose_target(p, r, a[:6], cfg.pos_action_scale, cfg.rot_action_scale)
+        return self._physics(data, tp, tr, FINGER_MAX * 0.5 * (a[6] + 1.0))
+
     def _physics(self, data, target_pos, target_rot, finger_target):
         kin = self.kin
 
@@ -209,12 +218,7 @@ class PandaTableTask(Env):
         )
 
     def policy_step(self, state: State, action: jax.Array) -> State:
-        cfg = self.config
-        data = state.data
-        p, r = self.kin.fk(data.qpos[self.kin.qpos_adr])
-        a = jnp.clip(action, -1.0, 1.0)
-        tp, tr = delta_pose_target(p, r, a[:6], cfg.pos_action_scale, cfg.rot_action_scale)
-        data = self._physics(data, tp, tr, FINGER_MAX * 0.5 * (a[6] + 1.0))
+        data = self.apply_action(state.data, action)
         p, _ = self.kin.fk(data.qpos[self.kin.qpos_adr])
         terms = self._terms(data, p)
         reward = self._reward(terms)

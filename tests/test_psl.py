@@ -12,7 +12,8 @@ import threading
 import numpy as np
 import pytest
 
-from genjax.deploy.plan import llm, parser, perception, plans, stages
+from envs_mjx.core import stages
+from genjax.deploy.plan import llm, parser, perception, plans
 
 
 # ------------------------------------------------------------------ planning

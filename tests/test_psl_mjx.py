@@ -1,5 +1,5 @@
 """PSL in MJX (`envs_mjx.psl_tasks`): jit+vmap shapes, traced stage conditions (goldens and
-agreement with the CPU `genjax.deploy.plan.stages`), the stage clock (advance on condition /
+agreement with the CPU `envs_mjx.core.stages`), the stage clock (advance on condition /
 on timeout, episode end), IK sequencing (TCP at the pre-pose, a held cube carried along), and
 a scripted solution of `psl_pick_place` with real MJX physics."""
 
@@ -14,6 +14,7 @@ import pytest
 
 import envs_mjx
 from envs_mjx.core.config import ConfigError
+from envs_mjx.core.stages import STAGE_TIMEOUT, GraspCondition, PlaceCondition
 from envs_mjx.psl_tasks import (
     PslTaskConfig,
     caged,
@@ -22,7 +23,6 @@ from envs_mjx.psl_tasks import (
 )
 from envs_mjx.raps_tasks import TCP_DOWN
 from experiments.psl import EXPERIMENTS
-from genjax.deploy.plan.stages import STAGE_TIMEOUT, GraspCondition, PlaceCondition
 
 G, P = GraspCondition(), PlaceCondition()
 EYE = np.eye(3, dtype=np.float32)

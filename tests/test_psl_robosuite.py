@@ -12,11 +12,11 @@ import io
 import numpy as np
 import pytest
 
+from envs_mjx.core import stages as S
 from genjax.deploy import peers
 from genjax.deploy.peers import protocol
 from genjax.deploy.plan import perception as P
 from genjax.deploy.plan import robosuite_scene as R
-from genjax.deploy.plan import stages as S
 from genjax.deploy.plan.llm import plan_task
 from genjax.deploy.plan.pipeline import pose_noise
 

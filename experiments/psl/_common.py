@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from genjax.deploy.plan.stages import STAGE_TIMEOUT
+from envs_mjx.core.stages import STAGE_TIMEOUT
 
 UNROLL = STAGE_TIMEOUT
 

@@ -1,6 +1,6 @@
 """Plan-Seq-Learn (thesis ch.3) on CPU: LLM/cached plans and their parser (`plans`, `parser`,
 `llm`), vision-based sequencing with motion planning (`perception`, `sequencing`), stage
-termination conditions (`stages`), the episode pipeline (`pipeline`) and its robosuite scene
+termination conditions (`envs_mjx.core.stages`, shared with the MJX PSL tasks), the episode pipeline (`pipeline`) and its robosuite scene
 behind the peer bridge (`robosuite_scene`). Submodules import
 lazily: `from genjax.deploy.plan import parser` stays free of JAX and MuJoCo."""
 
@@ -12,5 +12,4 @@ __all__ = [
     "plans",
     "robosuite_scene",
     "sequencing",
-    "stages",
 ]

@@ -20,8 +20,8 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
+from envs_mjx.core import stages as S
 from genjax.deploy.plan import perception as P
-from genjax.deploy.plan import stages as S
 from genjax.deploy.plan.llm import plan_task
 from genjax.deploy.plan.parser import ParsedPlan
 from genjax.deploy.plan.sequencing import Sequencer, SequencerConfig

@@ -1,5 +1,7 @@
 """Stage termination conditions of the PSL Learning Module (thesis ch.3 app., "Stage
-Termination Details"), computed from estimated poses, plus the per-stage timeout.
+Termination Details"), computed from estimated poses, plus the per-stage timeout. NumPy only:
+the CPU PSL pipeline (`genjax.deploy.plan`) calls them, and the MJX PSL tasks
+(`envs_mjx.psl_tasks`) trace the same conditions with these thresholds.
 
 grasp: the object's estimated position rose by `lift` since the stage began AND the gripper
   cages it (enough object points inside the closed fingers' box in the hand frame and the

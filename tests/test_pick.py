@@ -94,13 +94,17 @@ def test_success_detector_golden(pick_env):
     rot = jnp.asarray(np.stack([x, y, z], axis=1), jnp.float32)
     # The keyed check (as used to filter grasps) puts the object at a random workspace pose
     # and yaw and perturbs the hand (3 mm, 0.05 rad). The centred grasp lifts the object in
-    # most trials (a trial also fails when that yaw puts the hand past the joint limits: IK
-    # miss); the grasp 15 cm up never does.
+    # most trials (the check reaches either half-turn twin of the grasp, so a yaw that puts one
+    # twin's wrist past its joint limit no longer fails it); the grasp 15 cm up never does.
     check = jax.jit(jax.vmap(lambda p, r, k: pick_env.scripted_grasp_success(p, r, None, k)))
     pos = jnp.array([[0.0, 0.0, 0.0]] * 4 + [[0.0, 0.0, 0.15]] * 2, jnp.float32)
     keys = jax.random.split(jax.random.PRNGKey(7), 6)
-    ok = np.asarray(check(pos, jnp.stack([rot] * 6), keys))
-    assert ok[:4].sum() >= 3 and not ok[4:].any(), ok.tolist()
+    twin = rot * jnp.array([-1.0, -1.0, 1.0])  # half turn about the approach axis
+    ok = np.asarray(check(jnp.concatenate([pos, pos]), jnp.stack([rot] * 6 + [twin] * 6),
+                          jnp.concatenate([keys, keys])))
+    assert ok[:4].sum() >= 3 and not ok[4:6].any(), ok.tolist()
+    # Either twin names the same grasp: same answer trial by trial.
+    np.testing.assert_array_equal(ok[6:], ok[:6])
 
 
 def test_pick_scene_builds_with_either_franka_source():

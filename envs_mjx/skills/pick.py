@@ -79,7 +79,11 @@ class PickConfig:
     num_grasps: int = field(64, doc="pre-grasp poses kept for the grasp-keypoint reward", low=1)
     grasp_candidates: int = field(256, doc="antipodal grasp candidates sampled on the host", low=1)
     grasp_check: bool = field(True, doc="keep only candidates whose scripted close+lift succeeds in simulation")
-    grasp_check_trials: int = field(2, doc="perturbed close+lift trials per candidate (random object pose in the workspace, noisy hand pose); a candidate must pass all", low=1)
+    # Measured (CPU, default box): the 154 pre-grasps passing 2 trials (one grasp rotation,
+    # whose IK misses at some object yaws) lifted the object in 79% of 12 fresh perturbed
+    # trials, 44% of them in >= 90%; 6 trials with the half-turn twin (see
+    # scripted_grasp_success) keep 118 at 92.6% held-out, 75% of them in >= 90%.
+    grasp_check_trials: int = field(6, doc="perturbed close+lift trials per candidate (random object pose in the workspace, noisy hand pose); a candidate must pass all", low=1)
     grasp_check_pos_noise: float = field(0.003, doc="std of the hand-position perturbation of the grasp check (m)", low=0.0)
     grasp_check_rot_noise: float = field(0.05, doc="std of the hand-rotation perturbation of the grasp check (rad)", low=0.0)
     episode_length: int = field(120, doc="policy steps per episode before the scripted close+lift", low=1)
@@ -475,7 +479,7 @@ class PickEnv(Env):
                        cfg.lift_height, cfg.success_height, cfg.kp, cfg.kd, cfg.solver_iterations,
                        cfg.ls_iterations, cfg.max_contact_points, cfg.max_geom_pairs, cfg.impl,
                        cfg.grasp_check_trials, cfg.grasp_check_pos_noise, cfg.grasp_check_rot_noise,
-                       cfg.object_x, cfg.object_y, PAD_FRICTION, cfg.close_ramp_steps, mujoco.__version__, 2)).encode())
+                       cfg.object_x, cfg.object_y, PAD_FRICTION, cfg.close_ramp_steps, mujoco.__version__, 3)).encode())
         path = os.path.join(cache_root(), "grasp_checks", h.hexdigest()[:32] + ".npy")
         if os.path.exists(path):
             ok = np.load(path, allow_pickle=False)
@@ -529,10 +533,20 @@ class PickEnv(Env):
         rot = quat_to_mat(obj_quat)
         n_c, n_o = cfg.num_clutter, cfg.num_obstacles
         far = jnp.stack([jnp.full((n_c,), tt.PARK_X), 1.0 + 0.2 * jnp.arange(n_c)], -1)
-        state = self.compose(jax.random.PRNGKey(0), obj_pos, obj_quat,
-                             obj_pos + rot @ grasp_pos + dpos, drot @ rot @ grasp_rot,
-                             far, jnp.zeros((n_c,)), jnp.zeros((n_o, 2)), jnp.zeros((n_o,)),
-                             jnp.zeros((n_o,), bool), object_id=object_id)
+
+        def at(g_rot):
+            return self.compose(jax.random.PRNGKey(0), obj_pos, obj_quat,
+                                obj_pos + rot @ grasp_pos + dpos, drot @ rot @ g_rot,
+                                far, jnp.zeros((n_c,)), jnp.zeros((n_o, 2)), jnp.zeros((n_o,)),
+                                jnp.zeros((n_o,), bool), object_id=object_id)
+
+        # The gripper (and the key-point reward) is symmetric under a half turn about the
+        # approach axis: the grasp is reached if either twin is, so an object yaw that puts
+        # one twin's wrist past its joint limit is not counted against the grasp.
+        state = at(grasp_rot)
+        twin = at(grasp_rot * jnp.array([-1.0, -1.0, 1.0]))
+        use_twin = twin.info["ik_error"] < state.info["ik_error"]
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(use_twin, b, a), state, twin)
         reached = state.info["ik_error"] < 0.01
         out = PickEnv.terminal_phase(self, state)  # the pick close+lift, also in subclasses
         return (out.metrics["success"] > 0) & reached
@@ -625,6 +639,12 @@ class PickEnv(Env):
         gk = gp[:, None, :] + jnp.einsum("gij,kj->gki", gr, kp)
         i = jnp.argmin(jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1))
         g_pos, g_rot = gp[i], gr[i]
+        # The parallel gripper is symmetric under a half turn about its approach axis (so are
+        # the key-points): aim at whichever of the two equivalent rotations is nearer, else a
+        # target up to pi away in yaw stalls the wrist at its joint limit.
+        g_flip = g_rot * jnp.array([-1.0, -1.0, 1.0])
+        flip = jnp.linalg.norm(orientation_error(g_flip, r)) < jnp.linalg.norm(orientation_error(g_rot, r))
+        g_rot = jnp.where(flip, g_flip, g_rot)
         approach = g_rot[:, 2]
         rel = p - g_pos
         along = jnp.dot(rel, approach)

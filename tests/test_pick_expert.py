@@ -29,7 +29,11 @@ def _target_error(env, state):
     kp = jnp.asarray(_GRIPPER_KEYPOINTS)
     gk = gp[:, None, :] + jnp.einsum("gij,kj->gki", gr, kp)
     i = jnp.argmin(jnp.mean(jnp.linalg.norm(gk - (p + kp @ r.T)[None], axis=-1), axis=-1))
-    return jnp.linalg.norm(p - gp[i]), jnp.linalg.norm(orientation_error(gr[i], r))
+    # the expert aims at the nearer of the grasp's two half-turn twins (same grasp)
+    twin = gr[i] * jnp.array([-1.0, -1.0, 1.0])
+    rot_err = jnp.minimum(jnp.linalg.norm(orientation_error(gr[i], r)),
+                          jnp.linalg.norm(orientation_error(twin, r)))  # fmt: skip
+    return jnp.linalg.norm(p - gp[i]), rot_err
 
 
 @pytest.fixture(scope="module")

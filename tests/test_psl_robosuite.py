@@ -183,3 +183,285 @@ def test_cli_rejects_unknown_task_and_unwired_skills(capsys):
     with pytest.raises(SystemExit):  # refused before any peer starts
         main(["--task", "robosuite:Lift", "--skills", "/nonexistent/skills"])
     assert "scripted" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------ NutAssembly
+
+
+def _round_nut_cloud(centre, yaw, table=-0.092, step=0.003):
+    """Top face + rim of robosuite's round nut (round-nut.xml, 2 cm thick) lying on the table
+    at `centre` (xy) turned by `yaw`: a 3 mm grid of the ring (r 0.031..0.054) and the handle
+    box (x 0.035..0.085, |y| <= 0.0159), plus its outer side face down to the table."""
+    g = np.arange(-0.09, 0.09, step)
+    x, y = np.meshgrid(g, g)
+    x, y = x.ravel(), y.ravel()
+    r = np.hypot(x, y)
+    keep = ((r >= 0.031) & (r <= 0.054)) | ((x >= 0.035) & (x <= 0.085) & (np.abs(y) <= 0.0159))
+    top = np.stack([x[keep], y[keep], np.full(keep.sum(), table + 0.02)], 1)
+    a = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    side = np.stack([0.054 * np.cos(a), 0.054 * np.sin(a), np.full(90, table + 0.003)], 1)
+    pts = np.concatenate([top, side])
+    c, s = np.cos(yaw), np.sin(yaw)
+    pts[:, :2] = pts[:, :2] @ np.array([[c, s], [-s, c]]) + np.asarray(centre)
+    return pts
+
+
+@pytest.mark.parametrize("yaw", [0.3, 2.0, -2.6])
+def test_nut_pose_recovers_centre_handle_and_direction(yaw):
+    pts = _round_nut_cloud([0.45, -0.12], yaw)
+    centre, d, h = R.nut_pose(pts, ring=0.054)
+    np.testing.assert_allclose(centre[:2], [0.45, -0.12], atol=0.004)  # 3 mm grid
+    assert centre[2] == pytest.approx(-0.072, abs=1e-9)  # the top face, not the rim below
+    assert np.degrees(np.arccos(d[:2] @ [np.cos(yaw), np.sin(yaw)])) < 4.0
+    # grasp point: the handle beyond the ring (0.054..0.085 -> its mean ~0.07 out)
+    along = (h[:2] - centre[:2]) @ d[:2]
+    assert 0.062 < along < 0.078 and h[2] == pytest.approx(-0.072)
+
+
+def test_peg_top_uses_its_top_face():
+    # a 3.2 cm square peg (peg1) seen mostly from the front: the side's points lean to +x
+    side = np.stack(
+        [np.full(40, 0.806), np.linspace(0.084, 0.116, 40), np.linspace(-0.09, 0.035, 40)], 1
+    )
+    g = np.linspace(-0.016, 0.016, 9)
+    top = np.stack(
+        [*(np.stack(np.meshgrid(g + 0.79, g + 0.1)).reshape(2, -1)), np.full(81, 0.038)], 1
+    )
+    pts = np.concatenate([side, top])
+    xy, z = R.peg_top(pts)
+    np.testing.assert_allclose(xy, [0.79, 0.1], atol=1e-3)  # 3 side points within 1 cm
+    assert pts[:, 0].mean() - 0.79 > 0.005  # the plain mean leans 5 mm to the cameras
+    assert z == pytest.approx(0.038)
+
+
+def test_ring_mask_keeps_hole_and_pieces_and_mixed_pixels():
+    m = np.zeros((9, 9), bool)
+    m[1:8, 1:8] = True
+    m[3:6, 3:6] = False  # the hole
+    m[:, 4] = False  # the fingers cut the ring in two
+    m[0, 8] = True  # a 1-pixel speck
+    out = R.ring_mask(m)
+    assert not out[4, 4] and out[2, 2] and out[2, 6] and not out[0, 8]
+    assert out.sum() == m.sum() - 1
+    depth = np.full((3, 3), 1.0)
+    depth[1, 2] = 1.05  # 5 cm behind its masked neighbour: the table behind a held nut
+    depth[0, 0] = 1.02  # 2 cm: a rim face, kept at a 3 cm jump
+    mask = np.ones((3, 3), bool)
+    assert R.mixed_pixels(depth, mask, 0.03).tolist() == [
+        [False] * 3,
+        [False, False, True],
+        [False] * 3,
+    ]
+
+
+def test_handle_grasped_condition():
+    hand_pos, hand_rot = np.array([0.5, 0.0, 0.1]), np.diag([1.0, -1.0, -1.0])  # z down
+    # nut ring points 4-5 cm beside the pads (hand x), at the pads' height (hand z ~0.09)
+    ring = np.array([[0.5 - 0.045, dy, 0.1 - 0.09] for dy in np.linspace(-0.03, 0.03, 7)])
+    start = np.array([0.45, 0.0, -0.05])
+    lifted = start + [0, 0, 0.04]
+    assert R.handle_grasped(start, lifted, ring, hand_pos, hand_rot, opening=0.016)
+    assert not R.handle_grasped(start, start + [0, 0, 0.02], ring, hand_pos, hand_rot, 0.016)
+    assert not R.handle_grasped(start, lifted, ring, hand_pos, hand_rot, opening=0.001)
+    assert not R.handle_grasped(start, lifted, ring + [0.2, 0, 0], hand_pos, hand_rot, 0.016)
+
+
+def test_nut_policy_place_phases():
+    pol = R.scripted_policy("NutAssemblyRound")
+    assert isinstance(pol, R.NutPolicy)
+    assert not isinstance(R.scripted_policy("Lift"), R.NutPolicy)
+    pol.reset("place")
+    obs = dict(nut_centre_held=np.array([0.78, -0.11, 0.08]), peg_xy=np.array([0.79, -0.1]),
+               peg_top=0.038, tcp=np.zeros(3))  # fmt: skip
+    d, g = pol(obs)
+    assert g == 0.0 and pol.phase == "align" and d[0] > 0 and d[1] > 0 and d[2] == 0.0
+    obs["nut_centre_held"] = np.array([0.79, -0.1, 0.075])
+    d, g = pol(obs)  # aligned above the top: lower to 0.1 m below the peg's top, capped
+    assert pol.phase == "lower" and g == 0.0
+    d, g = pol(obs)
+    np.testing.assert_allclose(d, [0.0, 0.0, -0.05], atol=1e-12)
+    obs["nut_centre_held"] = np.array([0.79, -0.1, 0.038 - 0.1])
+    pol(obs)
+    assert pol.phase == "release"
+    assert pol(obs)[1] == 0.04
+
+
+def test_new_task_mappings():
+    full = R.TASKS["NutAssembly"]
+    assert full.env == "NutAssembly" and full.pegs == ("silver peg", "gold peg")
+    steps = plan_task(full.plan, tuple(full.objects)).steps
+    assert [(s.target, s.condition) for s in steps] == [
+        ("silver nut", "grasp"), ("silver peg", "place"), ("gold nut", "grasp"), ("gold peg", "place")]  # fmt: skip
+    assert full.nuts["gold nut"][2] and not full.nuts["silver nut"][2]  # square hole
+    cb = R.TASKS["PickPlaceCanBread"]
+    assert cb.env == "PickPlace" and cb.success_objects == ("Can", "Bread")
+    assert cb.regions == {"bin 1": ("bin2", (1, 1)), "bin 4": ("bin2", (1, -1))}
+    cm = R.TASKS["PickPlaceCerealMilk"]
+    assert [s.target for s in plan_task(cm.plan, tuple(cm.objects)).steps] == ["cereal", "bin 3", "milk", "bin 2"]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_psl_door_episode_opens_the_door():
+    _need_peer()
+    out = R.run("Door", episodes=1, seed=0)
+    ep = out["episodes_detail"][0]
+    assert out["success_rate"] == 1.0 and ep["stages_completed"] == 1
+    assert 25 < ep["steps"][0] <= 80  # grasp + turn + pull: past the thesis' 25 steps
+
+
+@pytest.mark.slow
+def test_psl_nut_round_episode_succeeds():
+    _need_peer()
+    out = R.run("NutAssemblyRound", episodes=1, seed=0)
+    assert out["success_rate"] == 1.0 and out["avg_stages_completed"] == 2.0
+
+
+def test_place_turns_put_the_tcp_nearest_the_base():
+    down = np.diag([1.0, -1.0, -1.0])
+    off = np.array([0.065, 0.0, 0.0])  # nut centre 6.5 cm along the hand's x from the TCP
+    peg = np.array([0.79, -0.1])
+    # round hole: 45 deg turns; the centre's offset then points (nearly) away from the base
+    # (turn 0: offset along +x, 7 deg from the peg's bearing) -> TCP (0.725, -0.1)
+    (rot, tcp), (_, tcp2) = R.place_turns(down, off, off / 0.065, False, peg, 0.1)[:2]
+    np.testing.assert_allclose(tcp, [0.725, -0.1, 0.1], atol=1e-12)
+    np.testing.assert_allclose(rot, down, atol=1e-12)
+    assert np.linalg.norm(tcp2[:2]) > np.linalg.norm(tcp[:2])  # -45 deg: (0.744, -0.054)
+    # square hole, handle 0.3 rad off the peg's sides: turns -0.3 + k 90 deg, |turn| <= 135
+    held = R.rot_z(0.3) @ down
+    cands = R.place_turns(held, off, np.array([1.0, 0.0, 0.0]), True, peg, 0.1)
+    assert len(cands) == 3
+    rot, tcp = cands[0]
+    np.testing.assert_allclose(rot, down, atol=1e-12)  # sides parallel again
+    np.testing.assert_allclose(tcp, [0.725, -0.1, 0.1], atol=1e-12)
+    for r, t in cands:  # every candidate carries the nut's centre over the peg
+        np.testing.assert_allclose(t[:2] + (r @ off)[:2], peg, atol=1e-12)
+
+
+def test_nut_policy_releases_on_stall_and_opens_around_the_peg():
+    pol = R.scripted_policy("NutAssemblySquare")
+    pol.reset("place")
+    obs = dict(nut_centre_held=np.array([0.79, -0.1, 0.075]), peg_xy=np.array([0.79, -0.1]),
+               peg_top=0.038, tcp=np.zeros(3))  # fmt: skip
+    pol(obs)
+    assert pol.phase == "lower"
+    assert pol(obs)[1] == 0.0  # above the peg's top: still closed
+    obs["nut_centre_held"] = np.array([0.79, -0.1, 0.0])  # 3.8 cm below the top: around it
+    d, g = pol(obs)
+    assert g == 0.04 and d[2] < 0 and pol.phase == "lower"  # opens while lowering
+    obs["nut_centre_held"] = np.array([0.79, -0.1, -0.001])  # 1 mm: stalled above the goal
+    pol(obs)
+    assert pol.phase == "release"
+
+
+def _door_clouds(yaw=0.0, step=0.005):
+    """robosuite's door (door_lock.xml) seen as clouds, base frame, closed: panel in the
+    plane y = -0.34 (normal +y towards the lever), latch axis at (0.544, ., 0.163), lever
+    (0.15 x 0.03 x 0.04) 10 cm out from the panel along -x, its hub cylinder (r 0.025). The
+    panel is turned by `yaw` about the hinge at x = 0.114 (opened)."""
+    g = np.arange(0.0, 1.0, step)
+    px, pz = np.meshgrid(0.15 + 0.44 * g, -0.1 + 0.58 * g)
+    panel = np.stack([px.ravel(), np.full(px.size, -0.32), pz.ravel()], 1)
+    lx, lz = np.meshgrid(0.394 + 0.15 * g[::4], 0.143 + 0.04 * g[::4])
+    lever = np.concatenate([np.stack([lx.ravel(), np.full(lx.size, y), lz.ravel()], 1)
+                            for y in (-0.27, -0.24)])  # fmt: skip
+    a = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    hub = np.concatenate([np.stack([0.544 + 0.025 * np.cos(a), np.full(24, y),
+                                    0.163 + 0.025 * np.sin(a)], 1)
+                          for y in np.linspace(-0.32, -0.23, 8)])  # fmt: skip
+    latch = np.concatenate([lever, hub])
+    hinge = np.array([0.114, -0.34, 0.0])
+    rz = R.rot_z(yaw)
+    return (latch - hinge) @ rz.T + hinge, (panel - hinge) @ rz.T + hinge
+
+
+def test_door_pose_and_angle_golden():
+    latch, panel = _door_clouds()
+    d = R.door_pose(latch, panel)
+    np.testing.assert_allclose(d["n"], [0.0, 1.0, 0.0], atol=1e-9)  # towards the lever
+    np.testing.assert_allclose(d["u"], [-1.0, 0.0, 0.0], atol=1e-9)  # axis -> free end
+    # axis: hub centre x (0.544), lever mid-plane y (-0.255), lever centre z (0.183 - 0.02)
+    np.testing.assert_allclose(d["axis"], [0.544, -0.255, 0.163], atol=2e-3)
+    np.testing.assert_allclose(d["hinge"][:2], [0.544 - 0.43, -0.255], atol=2e-3)
+    assert R.door_angle(panel, d["n"]) == pytest.approx(0.0, abs=1e-6)
+    _, opened = _door_clouds(yaw=0.35)
+    assert R.door_angle(opened, d["n"]) == pytest.approx(0.35, abs=1e-6)
+
+
+def test_door_policy_turns_the_latch_then_pulls_along_the_normal():
+    latch, panel = _door_clouds()
+    door = R.door_pose(latch, panel)
+    pol = R.scripted_policy("Door")
+    assert isinstance(pol, R.DoorPolicy)
+    pol.reset("grasp")
+    rot0 = np.array([[-1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # hand z = -n, y up
+    # pre-grasp 8 cm out in front of the lever, 1 cm off in z: aligns, then goes in along -n
+    g = door["axis"] + 0.1 * door["u"]
+    tcp, opening, phases, last = g + [0.0, 0.08, 0.01], 0.04, [], None
+    hinge, angle, pull_from = door["hinge"], 0.0, None
+    for _ in range(60):  # a TCP that follows every command exactly; the door with it
+        if pull_from is not None:
+            a, b = pull_from[:2] - hinge[:2], tcp[:2] - hinge[:2]
+            angle = float(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b))
+        dpos, grip, rot = pol(dict(door=door, tcp=tcp, grasp_rot=rot0, opening=opening,
+                                   door_angle=angle))  # fmt: skip
+        if pol.phase == "pull" and pull_from is None:
+            pull_from = tcp  # the turn ended here; this step already pulls
+        assert np.linalg.norm(dpos) <= 0.05 + 1e-12
+        tcp, opening, last = tcp + dpos, max(opening - 0.01, 0.015) if grip == 0 else 0.04, rot
+        phases.append(pol.phase)
+    assert phases.index("close") < phases.index("turn") < phases.index("pull")
+    # grasped 10 cm out along the lever, turned 1.45 rad end-down about n, swung 0.5 rad
+    # about the hinge: the handle 0.43 m out -> moved ~0.43 sin(0.5) = 0.21 m along +n
+    turned = door["axis"] + R.rot_axis(door["n"], -1.45) @ (g - door["axis"])
+    assert turned[2] == pytest.approx(0.163 - 0.1 * np.sin(1.45), abs=2e-3)
+    # the pull swung the handle about the hinge (sense: +n first) to the 0.5 rad limit
+    assert 0.5 <= angle < 0.5 + 0.12
+    np.testing.assert_allclose(pull_from, turned, atol=0.021)  # the turn within `follow`
+    h = np.array([*hinge[:2], pull_from[2]])
+    np.testing.assert_allclose(tcp, h + R.rot_z(angle) @ (pull_from - h), atol=2e-3)
+    assert tcp[1] - turned[1] > 0.15  # ~0.4 m * sin(0.5) along +n
+    np.testing.assert_allclose(last, R.rot_z(angle) @ R.rot_axis(door["n"], -1.45) @ rot0,
+                               atol=1e-9)  # fmt: skip
+
+
+def test_held_nut_centre_undoes_the_hands_occlusion():
+    yaw, centre = 0.7, np.array([0.79, -0.1])
+    pts = _round_nut_cloud(centre, yaw, table=0.05)  # held 14 cm up
+    d = np.array([np.cos(yaw), np.sin(yaw), 0.0])  # centre -> handle
+    tcp = np.array([*(centre + 0.07 * d[:2]), 0.07])
+    seen = pts[np.linalg.norm(pts[:, :2] - tcp[:2], axis=1) > 0.045]  # the hand's shadow
+    assert np.linalg.norm(seen[:, :2].mean(0) - centre) > 0.01  # a mean leans away
+    c = R.held_nut_centre(seen, tcp, d, ring=0.054)
+    np.testing.assert_allclose(c[:2], centre, atol=0.004)  # 3 mm grid
+    assert c[2] == pytest.approx(0.07)
+
+
+def test_segmenter_ring_drops_are_no_obstacle():
+    bodies = ["world", "robot0_link0", "RoundNut_main"]
+    seg = R.RobosuiteSegmenter(bodies, [1], {"silver nut": ("RoundNut_main",)},
+                               rings=("silver nut",))  # fmt: skip
+    ids = np.full((6, 6), -1, np.int32)
+    ids[1:4, 1:4] = 2  # the nut (9 pixels) ...
+    ids[5, 5] = 2  # ... and a 1-pixel speck of it
+    ids[0, 0] = 0  # the world (not robot, not dropped)
+    depth = np.ones((6, 6))
+    f = P.Frame(depth, np.array([[1.0, 0, 2.5], [0, 1.0, 2.5], [0, 0, 1.0]]), np.eye(4), ids)
+    nut = seg.segment(f, "silver nut")
+    assert nut.sum() == 9 and not nut[5, 5]
+    robot = seg.segment(f, "robot")
+    assert robot[5, 5] and not robot[2, 2] and not robot[0, 0]  # the speck joins the robot's
+    assert robot.sum() == 36 - 9 - 1  # no-geom pixels (-1) + the speck
+
+
+def test_outside_box_drops_the_held_objects_own_points():
+    from genjax.deploy.plan.sequencing import held_hull_box, outside_box
+
+    hand_pos, hand_rot = np.array([0.5, 0.0, 0.2]), np.diag([1.0, -1.0, -1.0])  # z down
+    held = np.array([[0.45, -0.02, 0.1], [0.55, 0.02, 0.08]])  # 10 x 4 x 2 cm under the hand
+    box = held_hull_box(held, hand_pos, hand_rot)
+    np.testing.assert_allclose(box[2], [0.05, 0.02, 0.01], atol=1e-12)
+    # the box spans z 0.08..0.1, y -0.02..0.02 (world); a 1 cm margin drops the centre and
+    # z 0.075 (5 mm below), keeps y 0.035 (1.5 cm past) and z 0.065 (1.5 cm below)
+    pts = np.array([[0.5, 0.0, 0.09], [0.56, 0.035, 0.09], [0.5, 0.0, 0.075], [0.5, 0.0, 0.065]])
+    out = outside_box(pts, hand_pos, hand_rot, box, margin=0.01)
+    np.testing.assert_array_equal(out, pts[[1, 3]])

@@ -18,6 +18,7 @@ TASKS = (
     "NutAssemblyRound",
     "NutAssemblySquare",
     "NutAssembly",
+    "PickPlace",  # all four objects; PSL's two-object tasks judge success on a subset
 )
 POS_SCALE, ROT_SCALE = 0.05, 0.5  # OSC_POSE output_max per unit action
 
@@ -59,9 +60,19 @@ def camera_to_world(cam_pos, cam_mat) -> np.ndarray:
 class PSLMixin:
     """PSL ops of the robosuite peer (mixed into `Peer`)."""
 
-    def _psl_setup(self, cameras, size) -> None:
+    def _psl_setup(self, cameras, size, success_objects=None) -> None:
         self.psl_cameras = tuple(cameras or PSL_CAMERAS)
         self.psl_size = tuple(size or (128, 128))  # (height, width)
+        self.success_objects = tuple(success_objects or ())
+
+    def success(self) -> bool:
+        """robosuite's `_check_success()`; with `success_objects` (PickPlace) only those
+        objects' entries of the `objects_in_bins` it computes (in its bin, gripper away)."""
+        ok = bool(self.env._check_success())
+        if not self.success_objects:
+            return ok
+        ids = [self.env.object_to_id[n.lower()] for n in self.success_objects]
+        return all(bool(self.env.objects_in_bins[i]) for i in ids)
 
     def op_psl_scene(self, req, arrays):
         """Static scene facts: body names by id, robot body ids, base pose, table height."""
@@ -105,7 +116,7 @@ class PSLMixin:
             "hand_rot": [float(x) for x in d.xmat[hand]],
             "eef_pos": [float(x) for x in pos],
             "eef_rot": [float(x) for x in rot.reshape(-1)],
-            "success": bool(self.env._check_success()),
+            "success": self.success(),
         }
 
     def op_psl_obs(self, req, arrays):
@@ -130,10 +141,16 @@ class PSLMixin:
         state = self._robot_state()
         if req.get("true_bodies"):  # ground truth for tests/diagnostics, never for control
             d = sim.data
-            state["true_pos"] = {
-                n: [float(x) for x in d.body_xpos[sim.model.body_name2id(n)]]
+            m = sim.model
+            state["true_pos"] = {  # a body's position, or a site's (e.g. a nut's handle)
+                n: [float(x) for x in (d.body_xpos[m.body_name2id(n)] if n in m.body_names
+                                       else d.site_xpos[m.site_name2id(n)])]
                 for n in req["true_bodies"]
-            }
+            }  # fmt: skip
+        if req.get("true_joints"):  # joint positions (e.g. a door's hinge), diagnostics only
+            m, d = sim.model, sim.data
+            state["true_qpos"] = {n: float(d.qpos[m.get_joint_qpos_addr(n)])
+                                  for n in req["true_joints"]}  # fmt: skip
         return state, out
 
     def op_psl_track(self, req, arrays):
@@ -218,7 +235,7 @@ class Peer(PSLMixin):
         site = self.robot.eef_site_id
         self.site = site["right"] if isinstance(site, dict) else site
         self.obs = self._flat(self.env.reset())
-        self._psl_setup(*((psl or {}).get(k) for k in ("cameras", "size")))
+        self._psl_setup(*((psl or {}).get(k) for k in ("cameras", "size", "success_objects")))
 
     def describe(self) -> dict:
         return {
@@ -240,7 +257,7 @@ class Peer(PSLMixin):
     def step(self, action: np.ndarray):
         o, r, done, _ = self.env.step(np.clip(action, -1.0, 1.0))
         self.obs = self._flat(o)
-        return self.obs, float(r), bool(self.env._check_success()), False
+        return self.obs, float(r), self.success(), False
 
     def ee_pose(self):
         d = self.env.sim.data

@@ -198,7 +198,8 @@ def pose_noise(seed: int, stage: int, sigma: float) -> np.ndarray | None:
 
 class LocalPolicy(Protocol):
     """One stage's local controller: `reset(condition)` at stage start, then `__call__(obs)`
-    -> (TCP position delta [3] m, gripper opening per finger m)."""
+    -> (TCP position delta [3] m, gripper opening per finger m), optionally followed by the
+    TCP rotation [3, 3] to hold (scenes whose `move_tcp` takes `rot`, e.g. robosuite's)."""
 
     def reset(self, condition: str) -> None: ...
     def __call__(self, obs: dict) -> tuple[np.ndarray, float]: ...
@@ -305,15 +306,16 @@ class PSLPipeline:
                  task: str = "tabletop-pick-place", backend: str = "cached",
                  timeout: int = S.STAGE_TIMEOUT, seq_cfg: SequencerConfig | None = None,
                  neural_mp: str | None = None, noise: float = 0.0,
-                 retreat: int = 0):  # fmt: skip
+                 retreat: int = 0, goal_rise: float = 0.0):  # fmt: skip
         """Any scene with TabletopScene's interface plugs in (`robosuite_scene.RobosuiteScene`
         brings its own `segmenter`, `kinematics`, `down_rot`, `regions`). `noise`: std (m) of
         the zero-mean Gaussian added to each stage's estimated target position before
         sequencing (the thesis pose-noise ablation). `retreat` > 0: when a stage's start
         state is in collision, up to that many 3 cm TCP rises (outside the stage's steps)
-        before one replanning."""
+        before one replanning. `goal_rise` > 0: when a stage's goal is in collision, one
+        replanning with the TCP target that much (m) higher."""
         self.scene, self.timeout, self.noise = scene, timeout, float(noise)
-        self.retreat = int(retreat)
+        self.retreat, self.goal_rise = int(retreat), float(goal_rise)
         self.policy = policy or ScriptedLocalPolicy()
         self.plan: ParsedPlan = plan_task(
             getattr(scene, "PLAN", task), tuple(scene.OBJECTS), backend=backend
@@ -336,6 +338,7 @@ class PSLPipeline:
         self.in_region = S.InRegionCondition()
         self.regions = tuple(getattr(scene, "REGIONS", ()))
         self.held: str | None = None
+        self._target = None  # last seen (pos, points) of the stage's place target
 
     def _fk(self, q):
         from genjax.planning.collision import default_kinematics
@@ -351,11 +354,22 @@ class PSLPipeline:
         obs = dict(tcp=sc.tcp(), object_pos=pos, object_points=pts, hand=hand,
                    opening=sc.finger_opening, object_half=sc.object_half(label, pts))  # fmt: skip
         if step.condition == "place":
-            tpos, tpts = self.sequencer.estimate(frames, step.target)
+            try:
+                tpos, tpts = self._target = self.sequencer.estimate(frames, step.target)
+            except LookupError:  # the arriving arm/object hides the (static) target
+                if self._target is None:
+                    raise
+                tpos, tpts = self._target
             obs.update(target_pos=tpos, target_top=float(tpts[:, 2].max()), target_points=tpts)
+        if hasattr(sc, "extend_obs"):  # scene-specific estimates (e.g. a nut's handle)
+            obs = sc.extend_obs(step, obs, frames)
         return obs
 
     def _done(self, step, obs, start) -> bool:
+        if hasattr(self.scene, "stage_done"):  # a scene's own check (None: the default one)
+            out = self.scene.stage_done(step, obs, start)
+            if out is not None:
+                return bool(out)
         caged = self.grasp.caged(obs["object_points"], *obs["hand"], obs["opening"])
         if step.condition == "grasp":
             return self.grasp(start, obs["object_pos"], obs["object_points"], *obs["hand"],
@@ -378,36 +392,64 @@ class PSLPipeline:
             noise = pose_noise(seed, i, self.noise)
             # a scene may choose the stage's TCP rotation (e.g. a yawed top-down grasp)
             rot = sc.stage_rot(step, frames) if hasattr(sc, "stage_rot") else None
-            reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
-                                         held=self.held, hand_pose=hand,
-                                         target_noise=noise, target_rot=rot)  # fmt: skip
-            if reach.status == "invalid start" and self.retreat:
-                # start-state recovery: a held object or the fingers graze the cloud after
-                # the last stage (e.g. a flat object just off the floor); rise and replan
-                for _ in range(self.retreat):
-                    sc.move_tcp(np.array([0.0, 0.0, 0.03]), sc.gripper, self.sequencer)
-                frames, hand = sc.frames(), sc.hand_pose()
+            # ... and shift the stage's TCP target (e.g. over a nut's handle, not its centre)
+            shift = sc.stage_shift(step, frames) if hasattr(sc, "stage_shift") else None
+            try:
                 reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
-                                             held=self.held, hand_pose=hand,
-                                             target_noise=noise, target_rot=rot)  # fmt: skip
+                                             held=self.held, hand_pose=hand, target_noise=noise,
+                                             target_rot=rot, target_shift=shift)  # fmt: skip
+                if reach.status == "invalid start" and self.retreat:
+                    # start-state recovery: a held object or the fingers graze the cloud after
+                    # the last stage (e.g. a flat object just off the floor); rise and replan
+                    if hasattr(sc, "retreat"):  # a scene's own rise (e.g. a tracked joint move)
+                        sc.retreat(0.03 * self.retreat, self.sequencer)
+                    else:
+                        for _ in range(self.retreat):
+                            sc.move_tcp(np.array([0.0, 0.0, 0.03]), sc.gripper, self.sequencer)
+                    frames, hand = sc.frames(), sc.hand_pose()
+                    reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
+                                                 held=self.held, hand_pose=hand,
+                                                 target_noise=noise, target_rot=rot,
+                                                 target_shift=shift)  # fmt: skip
+                if reach.status == "invalid goal" and self.goal_rise > 0:
+                    up = np.array([0.0, 0.0, self.goal_rise])
+                    reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
+                                                 held=self.held, hand_pose=hand,
+                                                 target_noise=noise, target_rot=rot,
+                                                 target_shift=up if shift is None else shift + up)  # fmt: skip
+            except LookupError:  # the stage's (or the held) object is out of every view
+                reports.append(StageReport(step.target, step.condition, "not visible", 0, False))
+                break
             if reach.path is None:
                 reports.append(StageReport(step.target, step.condition, reach.status, 0, False))
                 break
             sc.track(reach.path)
             self.policy.reset(step.condition)
-            clock, done = S.StageClock(self.timeout), False
-            start = self._obs(sc.frames(), step)["object_pos"]
-            while not done:
-                obs = self._obs(sc.frames(), step)
+            self._target = None
+            clock, done, lost = S.StageClock(self.timeout), False, False
+            try:
+                start = self._obs(sc.frames(), step)["object_pos"]
+            except LookupError:  # the stage's object is out of every view: the stage fails
+                start, lost = None, True
+            while not done and not lost:
+                try:
+                    obs = self._obs(sc.frames(), step)
+                except LookupError:
+                    lost = True
+                    break
                 if self._done(step, obs, start):
                     done = True
                     break
                 if clock.tick():
                     break
-                dpos, grip = self.policy(obs)
-                sc.move_tcp(dpos, grip, self.sequencer)
-            if not done:  # a last look after the final action
-                done = self._done(step, self._obs(sc.frames(), step), start)
+                # (TCP delta, gripper) or, for a scene with orientation control, (.., rotation)
+                act = self.policy(obs)
+                sc.move_tcp(act[0], act[1], self.sequencer, *act[2:])
+            if not done and not lost:  # a last look after the final action
+                try:
+                    done = self._done(step, self._obs(sc.frames(), step), start)
+                except LookupError:
+                    done = False
             reports.append(StageReport(step.target, step.condition, reach.status,
                                        clock.steps, done))  # fmt: skip
             log.info("PSL stage %s: %s", step, reports[-1])

@@ -47,6 +47,9 @@ class SequencerConfig:
     )
     ik_tolerance: float = 0.02  # m + rad: larger final IK error fails the stage target
     grasp_clearance: float | None = None  # m above the object's top for the pre-grasp TCP
+    #: m: scene points within the held object's hand-frame box grown by this are dropped (its
+    #: own unsegmented / depth-blended silhouette pixels; nothing else can be inside it)
+    held_clear: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +83,14 @@ def held_hull_box(obj_points: np.ndarray, hand_pos, hand_rot):
         pass
     lo, hi = local.min(0), local.max(0)
     return (lo + hi) / 2, np.array([1.0, 0, 0, 0]), np.maximum((hi - lo) / 2, 1e-3)
+
+
+def outside_box(points: np.ndarray, hand_pos, hand_rot, box, margin: float) -> np.ndarray:
+    """The points [N, 3] (world) outside a hand-frame box (`held_hull_box`'s (pos, quat
+    (identity), half)) grown by `margin` m."""
+    local = (np.asarray(points) - np.asarray(hand_pos)) @ np.asarray(hand_rot)
+    inside = np.all(np.abs(local - box[0]) <= np.asarray(box[2]) + margin, axis=1)
+    return np.asarray(points)[~inside]
 
 
 class Sequencer:
@@ -116,15 +127,20 @@ class Sequencer:
         return np.asarray(q, np.float64), float(err)
 
     def reach(self, frames, q, label: str, condition: str, held: str | None = None,
-              hand_pose=None, target_rot=None, target_noise=None) -> Reach:  # fmt: skip
+              hand_pose=None, target_rot=None, target_noise=None,
+              target_shift=None) -> Reach:  # fmt: skip
         """Plans from joints `q` [7] to the region of `label` for `condition`. `held`: label
         of a grasped object (removed from the scene, its hull joins the robot); `hand_pose`:
         (pos [3], rot [3, 3]) of the hand, needed with `held`; `target_noise` [3] (m) is
-        added to the estimated position (the thesis pose-noise ablation)."""
+        added to the estimated position (the thesis pose-noise ablation); `target_shift` [3]
+        (m) to the TCP target (a scene's condition-specific correction, e.g. a held
+        object's offset from the TCP)."""
         obj_pos, obj_pts = self.estimate(frames, label)
         if target_noise is not None:
             obj_pos = obj_pos + np.asarray(target_noise, float)
         target = obj_pos + np.asarray(self.offsets[condition])
+        if target_shift is not None:
+            target = target + np.asarray(target_shift, float)
         if condition == "grasp" and self.cfg.grasp_clearance is not None:
             # tall objects: the pre-grasp TCP stays `grasp_clearance` above the object's top
             dz = 0.0 if target_noise is None else float(np.asarray(target_noise)[2])
@@ -139,7 +155,9 @@ class Sequencer:
         held_kw = {}
         if held:
             _, held_pts = self.estimate(frames, held)
-            held_kw["held_box"] = held_hull_box(held_pts, *hand_pose)
+            held_kw["held_box"] = box = held_hull_box(held_pts, *hand_pose)
+            if self.cfg.held_clear > 0:
+                scene = outside_box(scene, *hand_pose, box, self.cfg.held_clear)
         if self._nmp is not None:
             n = self._nmp.model_cfg.num_obstacle_points
             pts = scene[np.random.default_rng(0).choice(len(scene), n, len(scene) < n)]

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import jax
@@ -26,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
+from genjax.datagen.shards import write_json_atomic
 
 
 def grasp_robustness(env, trials: int, seed: int) -> dict:
@@ -97,10 +97,7 @@ def main(argv=None) -> int:
         res["expert"] = expert_ceiling(env, args.worlds, args.episodes, args.seed)
         print("expert", res["expert"], flush=True)
     if args.json:
-        tmp = f"{args.json}.tmp{os.getpid()}"
-        with open(tmp, "w") as f:
-            json.dump(res, f, indent=2)
-        os.replace(tmp, args.json)
+        write_json_atomic(args.json, res)
     return 0
 
 

@@ -107,6 +107,30 @@ def test_success_detector_golden(pick_env):
     np.testing.assert_array_equal(ok[6:], ok[:6])
 
 
+def test_grasp_check_reaches_the_half_turn_twin(pick_env):
+    """A top-down grasp across the block's narrow side, yawed 260 deg in the world: its own
+    rotation puts the wrist past the joint limit (IK error 2.7 cm measured, the only miss on
+    a 10-deg grid), its half-turn twin (80 deg) is reachable, and the check counts it."""
+    from envs_mjx.skills.pick import _yaw_quat
+
+    th = np.radians(260.0)
+    rot = jnp.array([[np.cos(th), np.sin(th), 0.0], [np.sin(th), -np.cos(th), 0.0],
+                     [0.0, 0.0, -1.0]], jnp.float32)  # fmt: skip
+    obj = jnp.array([0.5, 0.0, pick_env._rest_height + 0.001])
+
+    def ik_error(r):  # compose as `scripted_grasp_success(key=None)` does, one rotation
+        far = jnp.stack([jnp.full((2,), 2.0), jnp.array([1.0, 1.2])], -1)
+        s = pick_env.compose(jax.random.PRNGKey(0), obj, _yaw_quat(jnp.zeros(())), obj, r,
+                             far, jnp.zeros(2), jnp.zeros((1, 2)), jnp.zeros(1), jnp.zeros(1, bool))  # fmt: skip
+        return s.info["ik_error"]
+
+    twin = rot * jnp.array([-1.0, -1.0, 1.0])
+    errs = np.asarray(jax.jit(jax.vmap(ik_error))(jnp.stack([rot, twin])))
+    assert errs[0] > 0.01 and errs[1] < 0.001, errs.tolist()  # the case discriminates
+    ok = jax.jit(lambda r: pick_env.scripted_grasp_success(jnp.zeros(3), r))(rot)
+    assert bool(ok)
+
+
 def test_pick_scene_builds_with_either_franka_source():
     """The PyPI fallback Franka drops into the same scene with the same observation layout
     and a home posture whose TCP matches the menagerie home pose."""

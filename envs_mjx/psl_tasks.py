@@ -33,6 +33,19 @@ teleport rather than run the impedance controller to the IK pose under `lax.cond
 under `vmap` a cond lowers to a select: every world would pay the N extra physics substeps on
 every step; the teleport costs one IK solve and a select.
 
+Deferred sequencing (the batch guard): the same select would make every world pay the
+`ik_iters` IK iterations on every step, though a stage ends once per ~25 steps. So
+`policy_step` is pure and IK-free: where a non-last stage ended it sets
+`info['sequence_pending']` (with the move's key `sequence_key` and `sequence_held`) and
+`sequence_phase(state)` performs the move and recomputes what depends on the moved world
+(obs, `stage_start`, divergence masking, from this step's raw terms and flags kept in
+`info['step_raw']`). `step` = `policy_step` + `sequence_phase` under `lax.cond` (correct
+unbatched, alone); `envs_mjx.core.wrappers.VmapWrapper` instead runs the vmapped phase once
+per batch under `lax.cond(any(pending))`, as it runs a terminal phase, so steps on which no
+world advanced skip the IK. Both give the same states, rewards and RNG stream as sequencing
+inside the step. A wrapper that calls `policy_step` itself must run the phase where pending
+(`EpisodeWrapper` does: deferred for `action_repeat` 1, inside its repeat loop otherwise).
+
 Action: the RAPS low-level protocol of `envs_mjx.raps_tasks` (7-d `[dpos, drot, gripper]` in
 [-1, 1] into the task-space impedance controller; gripper +1 open / -1 closed), on the same
 Panda table-top base. Observation (local, float32 [26]; state features stand in for the
@@ -70,6 +83,9 @@ from envs_mjx.robots.panda.model import FINGER_MAX
 from envs_mjx.skills import _tabletop as tt
 
 GRASP, PLACE = 0, 1
+#: Reward terms in summation order (the reward is their sum in this order; dicts that went
+#: through a pytree come back key-sorted, so the order is fixed here).
+_TERMS = ("reach", "grasp", "lift", "carry", "place", "release", "bonus")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,6 +188,8 @@ class _PslTask(PandaTableTask):
     object frame), `_object_boxes()` and `_add_target`, `_target_pose`, `_place_extra`."""
 
     STAGES = (GRASP, PLACE)
+    #: `policy_step` leaves the stage-advance move to `sequence_phase` (module docstring).
+    has_sequence_phase = True
     OBJ_HALF_Z = 0.02
     DENSITY = 500.0  # kg/m^3
     GRASP_LOCAL = (0.0, 0.0, 0.0)
@@ -426,6 +444,7 @@ class _PslTask(PandaTableTask):
         metrics.update(
             stage_complete=jnp.zeros(()), stage_timeout=jnp.zeros(()), success=jnp.zeros(())
         )
+        no = jnp.zeros((), bool)
         info = {
             "rng": k_rng,
             "t": jnp.zeros((), jnp.int32),
@@ -433,6 +452,16 @@ class _PslTask(PandaTableTask):
             "stage_t": jnp.zeros((), jnp.int32),
             "stage_start": start,
             "stages_met": jnp.zeros((), jnp.int32),
+            "sequence_pending": no,
+            "sequence_key": k_seq,
+            "sequence_held": no,
+            "step_raw": {
+                "terms": {k: jnp.zeros_like(v) for k, v in terms.items()},
+                "cond": no,
+                "timed_out": no,
+                "success": no,
+                "finished": no,
+            },
         }
         obs = self._local_obs(data, stage, info["stage_t"], start)
         return State(
@@ -444,9 +473,11 @@ class _PslTask(PandaTableTask):
             info=info,
         )
 
-    def advance(self, data, info, cond):
-        """Stage clock: returns (data, info, done, timed_out) after this step's condition
-        `cond`; on advance (condition or timeout) the next stage is sequenced."""
+    def advance_clock(self, data, info, cond):
+        """Stage clock without the move (pure, no IK): returns (info, done, timed_out) after
+        this step's condition `cond`. Where a non-last stage ended (condition or timeout)
+        `info['sequence_pending']` is set, with the move's key and held flag, for
+        `sequence_phase`; `stage_start` is the unmoved object there until the move."""
         cfg = self.config
         stage, t = info["stage"], info["stage_t"] + 1
         timed_out = (t >= cfg.stage_timeout) & ~cond
@@ -455,7 +486,6 @@ class _PslTask(PandaTableTask):
         nxt = jnp.where(ended & ~last, stage + 1, stage)
         key, k_seq = jax.random.split(info["rng"])
         grasped = cond & (jnp.asarray(self._stage_kind)[stage] == GRASP)
-        data = tree_where(ended & ~last, self.sequence(data, nxt, k_seq, grasped), data)
         start, _ = self.object_pose(data)
         info = {
             **info,
@@ -465,36 +495,84 @@ class _PslTask(PandaTableTask):
             "stage_t": jnp.where(ended, 0, t),
             "stage_start": jnp.where(ended, start, info["stage_start"]),
             "stages_met": info["stages_met"] + cond.astype(jnp.int32),
+            "sequence_pending": ended & ~last,
+            "sequence_key": k_seq,
+            "sequence_held": grasped,
         }
-        return data, info, ended & last, timed_out
+        return info, ended & last, timed_out
+
+    def _apply_sequence(self, data, info):
+        """The pending move: (data, info) with the arm at the new stage's pre-pose and
+        `stage_start` read from the moved object."""
+        data = self.sequence(data, info["stage"], info["sequence_key"], info["sequence_held"])
+        start, _ = self.object_pose(data)
+        return data, {**info, "stage_start": start, "sequence_pending": jnp.zeros((), bool)}
+
+    def advance(self, data, info, cond):
+        """Stage clock with the move done at once: returns (data, info, done, timed_out);
+        on advance (condition or timeout) the next stage is sequenced."""
+        info, done, timed_out = self.advance_clock(data, info, cond)
+        pending = info["sequence_pending"]
+        data, info = tree_where(pending, self._apply_sequence(data, info), (data, info))
+        return data, info, done, timed_out
+
+    def _finish(self, state: State, data, info) -> State:
+        """The step's State from (possibly moved) `data`: obs, divergence masking of the raw
+        terms and flags in `info['step_raw']`, reward, done."""
+        cfg = self.config
+        raw = info["step_raw"]
+        terms = raw["terms"]
+        obs = self._local_obs(data, info["stage"], info["stage_t"], info["stage_start"])
+        diverged = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(obs)))
+        ok = (~diverged).astype(jnp.float32)
+        reward = cfg.reward_scale * sum(terms[k] for k in _TERMS)
+        metrics = {f"reward/{k}": ok * terms[k] for k in _TERMS}
+        metrics.update(
+            stage_complete=ok * raw["cond"].astype(jnp.float32),
+            stage_timeout=ok * raw["timed_out"].astype(jnp.float32),
+            success=ok * raw["success"].astype(jnp.float32),
+        )
+        return state.replace(
+            data=data,
+            obs=jnp.where(jnp.isfinite(obs), obs, 0.0),
+            reward=jnp.where(diverged, 0.0, reward),
+            done=(raw["finished"] | diverged).astype(jnp.float32),
+            metrics=metrics,
+            info=info,
+        )
 
     def policy_step(self, state: State, action: jax.Array) -> State:
-        cfg = self.config
+        """One control step WITHOUT the stage-advance move: where
+        `info['sequence_pending']`, `sequence_phase` must follow (`step` and the wrappers
+        do); elsewhere the returned State is final."""
         info = state.info
         data = self.apply_action(state.data, action)
         stage = info["stage"]
         cond = self.stage_condition(data, stage, info["stage_start"])
         terms = self._terms(data, stage, info["stage_start"], cond)
         success = cond & (stage == self.n_stages - 1) & (info["stages_met"] == self.n_stages - 1)
-        data, info, finished, timed_out = self.advance(data, info, cond)
-        obs = self._local_obs(data, info["stage"], info["stage_t"], info["stage_start"])
-        diverged = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(obs)))
-        ok = (~diverged).astype(jnp.float32)
-        reward = cfg.reward_scale * sum(terms.values())
-        metrics = {f"reward/{k}": ok * v for k, v in terms.items()}
-        metrics.update(
-            stage_complete=ok * cond.astype(jnp.float32),
-            stage_timeout=ok * timed_out.astype(jnp.float32),
-            success=ok * success.astype(jnp.float32),
-        )
-        return state.replace(
-            data=data,
-            obs=jnp.where(jnp.isfinite(obs), obs, 0.0),
-            reward=jnp.where(diverged, 0.0, reward),
-            done=(finished | diverged).astype(jnp.float32),
-            metrics=metrics,
-            info=info,
-        )
+        info, finished, timed_out = self.advance_clock(data, info, cond)
+        raw = {
+            "terms": terms,
+            "cond": cond,
+            "timed_out": timed_out,
+            "success": success,
+            "finished": finished,
+        }
+        return self._finish(state, data, {**info, "step_raw": raw})
+
+    def sequence_phase(self, state: State) -> State:
+        """The deferred Sequencing Module move of a world whose stage just advanced (called
+        only where `info['sequence_pending']`): teleport to the pre-pose, then the step's
+        obs / reward / done from the moved world."""
+        data, info = self._apply_sequence(state.data, state.info)
+        return self._finish(state, data, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """`policy_step` + `sequence_phase` where pending (unbatched; under a bare `vmap`
+        the cond is a select and every world pays the IK: batch through `VmapWrapper`)."""
+        state = self.policy_step(state, action)
+        return jax.lax.cond(state.info["sequence_pending"], self.sequence_phase, lambda s: s, state)
 
 
 class PslPickPlaceEnv(_PslTask):

@@ -224,3 +224,30 @@ def test_two_stage_pick_place_episode_on_cpu():
         assert r.success, r
         assert r.stages_completed == 2
         assert all(s.steps < stages.STAGE_TIMEOUT for s in r.stages), r
+
+
+def test_reach_falls_back_to_an_alternative_rotation():
+    """A stage rotation whose goal our IK cannot reach (fingers pointing up) is replaced by
+    the first valid alternative (top-down), which is planned to and reported in
+    `Reach.rot`; a valid first rotation is kept and the alternatives are not used."""
+    from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
+
+    scene = TabletopScene()
+    pipe = PSLPipeline(scene)
+    seq = pipe.sequencer
+    frames = scene.frames()
+    down = np.asarray(seq.down_rot, float)
+    up = np.diag([1.0, -1.0, -1.0]) @ down  # a half turn about x: the fingers point up
+    no_alt = seq.reach(frames, scene.q, "red cube", "grasp", target_rot=up)
+    assert no_alt.path is None and no_alt.status.startswith("ik error"), no_alt.status
+    r = seq.reach(frames, scene.q, "red cube", "grasp", target_rot=up,
+                  target_rot_alternatives=[up @ np.diag([-1.0, -1.0, 1.0]), down])  # fmt: skip
+    assert r.path is not None, r.status
+    np.testing.assert_allclose(r.rot, down)
+    _, r_goal = seq.kin.fk(np.asarray(r.q_goal, np.float32))
+    assert np.abs(np.asarray(r_goal) - down).max() < 0.03  # the goal holds the fallback
+    kept = seq.reach(frames, scene.q, "red cube", "grasp", target_rot=down,
+                     target_rot_alternatives=[up])  # fmt: skip
+    assert kept.path is not None
+    np.testing.assert_allclose(kept.rot, down)
+    np.testing.assert_allclose(kept.q_goal, r.q_goal, atol=1e-6)

@@ -14,8 +14,11 @@ import pytest
 
 import envs_mjx
 from envs_mjx.core.config import ConfigError
+from envs_mjx.core.env import Wrapper, tree_where
 from envs_mjx.core.stages import STAGE_TIMEOUT, GraspCondition, PlaceCondition
+from envs_mjx.core.wrappers import EpisodeWrapper, VmapWrapper
 from envs_mjx.psl_tasks import (
+    GRASP,
     PslTaskConfig,
     caged,
     grasp_condition,
@@ -348,3 +351,205 @@ def test_nut_peg_jit_vmap_step_finite(nut):
     for x in (s.obs, s.reward, s.data.qpos):
         assert bool(jnp.all(jnp.isfinite(x)))
     assert s.obs.shape == (2, 26)
+
+
+# Batch-guarded sequencing (issue 8) -------------------------------------------------------
+
+
+class _AlwaysSequence(Wrapper):
+    """The pre-guard step, kept verbatim as the reference: the Sequencing Module's IK move
+    computed in every world on every step and kept where a non-last stage ended."""
+
+    has_sequence_phase = False
+
+    def policy_step(self, state, action):
+        e, cfg, info = self.env, self.env.config, state.info
+        data = e.apply_action(state.data, action)
+        stage = info["stage"]
+        cond = e.stage_condition(data, stage, info["stage_start"])
+        terms = e._terms(data, stage, info["stage_start"], cond)
+        success = cond & (stage == e.n_stages - 1) & (info["stages_met"] == e.n_stages - 1)
+        t = info["stage_t"] + 1
+        timed_out = (t >= cfg.stage_timeout) & ~cond
+        ended = cond | timed_out
+        last = stage == e.n_stages - 1
+        nxt = jnp.where(ended & ~last, stage + 1, stage)
+        key, k_seq = jax.random.split(info["rng"])
+        grasped = cond & (jnp.asarray(e._stage_kind)[stage] == GRASP)
+        data = tree_where(ended & ~last, e.sequence(data, nxt, k_seq, grasped), data)
+        start, _ = e.object_pose(data)
+        info = {
+            **info,
+            "rng": key,
+            "t": info["t"] + 1,
+            "stage": nxt,
+            "stage_t": jnp.where(ended, 0, t),
+            "stage_start": jnp.where(ended, start, info["stage_start"]),
+            "stages_met": info["stages_met"] + cond.astype(jnp.int32),
+        }
+        obs = e._local_obs(data, nxt, info["stage_t"], info["stage_start"])
+        diverged = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(obs)))
+        ok = (~diverged).astype(jnp.float32)
+        metrics = {f"reward/{k}": ok * v for k, v in terms.items()}
+        metrics.update(
+            stage_complete=ok * cond.astype(jnp.float32),
+            stage_timeout=ok * timed_out.astype(jnp.float32),
+            success=ok * success.astype(jnp.float32),
+        )
+        return state.replace(
+            data=data,
+            obs=jnp.where(jnp.isfinite(obs), obs, 0.0),
+            reward=jnp.where(diverged, 0.0, cfg.reward_scale * sum(terms.values())),
+            done=((ended & last) | diverged).astype(jnp.float32),
+            metrics=metrics,
+            info=info,
+        )
+
+
+#: Keys of the deferred-move protocol, which the reference does not maintain.
+_PHASE_KEYS = ("sequence_pending", "sequence_key", "sequence_held", "step_raw")
+_GUARD_STEPS = 6
+
+
+class _Given(Wrapper):
+    """`reset(i)` = world i of a given batch: lets `EpisodeWrapper` add its keys to the `pp`
+    states without tracing another MJX reset."""
+
+    def __init__(self, env, batch):
+        super().__init__(env)
+        self.batch = batch
+
+    def reset(self, i):
+        return jax.tree.map(lambda x: x[i], self.batch)
+
+
+@pytest.fixture(scope="module")
+def guarded_vs_always(pp):
+    """Four worlds stepped 6 times through the batch-guarded `VmapWrapper(EpisodeWrapper(
+    task))` and through the same stack over the always-sequence reference, same start and
+    actions; pre-pose noise on (1 cm) so the move's RNG matters. World 0's grasp times out
+    at step 1, world 1's at step 4; world 2 holds the cube (caged, start 10 cm below) and
+    holds still: grasp met at step 1, cube carried; world 3 is in the place stage with the
+    cube on the plate: success, episode over at step 1 (last stage: no move). `env.sequence`
+    is counted by a debug callback per step: steps 2, 3, 5, 6 advance no stage."""
+    env, s2 = pp
+    calls = []
+    orig = env.sequence
+
+    def counted(data, stage, key, held):
+        jax.debug.callback(lambda: calls.append(1))
+        return orig(data, stage, key, held)
+
+    guarded = VmapWrapper(EpisodeWrapper(env, env.episode_length))
+    always = VmapWrapper(EpisodeWrapper(_AlwaysSequence(env), env.episode_length))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(env, "sequence", counted)
+        mp.setattr(env, "config", dataclasses.replace(env.config, approach_noise=0.01))
+        s4 = jax.tree.map(lambda x: jnp.concatenate([x, x]), s2)
+        s = jax.vmap(EpisodeWrapper(_Given(env, s4), env.episode_length).reset)(jnp.arange(4))
+        qpos = s.data.qpos
+        a = env._obj_qadr
+        tcp, _ = jax.vmap(lambda q: env.kin.fk(q[env.kin.qpos_adr]))(qpos)
+        t = s.data.mocap_pos[3, env._target_mocap]
+        qpos = qpos.at[2, a : a + 3].set(tcp[2])  # the cube in world 2's open hand
+        qpos = qpos.at[3, a : a + 3].set(t + jnp.array([0.01, 0.0, 0.011 + env.HALF]))
+        info = dict(s.info)
+        info["rng"] = jax.random.split(jax.random.PRNGKey(5), 4)
+        info["stage_t"] = jnp.array([STAGE_TIMEOUT - 1, STAGE_TIMEOUT - 4, 0, 0], jnp.int32)
+        info["stage_start"] = info["stage_start"].at[2].set(tcp[2] - jnp.array([0, 0, 0.1]))
+        info["stage"] = info["stage"].at[3].set(1)
+        info["stages_met"] = info["stages_met"].at[3].set(1)
+        s0 = s.replace(data=s.data.replace(qpos=qpos), info=info)
+        acts = jax.random.uniform(jax.random.PRNGKey(7), (_GUARD_STEPS, 4, 7), minval=-1)
+        acts = acts.at[:, 2].set(jnp.array([0, 0, 0, 0, 0, 0, -1.0]))  # world 2 holds still
+        out = {}
+        for name, stack in (("guarded", guarded), ("always", always)):
+            step, st, traj, counts = jax.jit(stack.step), s0, [], []
+            for i in range(_GUARD_STEPS):
+                n0 = len(calls)
+                st = jax.block_until_ready(step(st, acts[i]))
+                jax.effects_barrier()
+                traj.append(st)
+                counts.append(len(calls) - n0)
+            out[name] = (traj, counts)
+    return env, out, s0, acts
+
+
+def test_guarded_sequencing_matches_always_sequence(guarded_vs_always):
+    env, out, _, _ = guarded_vs_always
+    (g, _), (r, _) = out["guarded"], out["always"]
+    s1 = g[0]
+    # the constructed events happened: advances in worlds 0 and 2 at step 1, world 3 done
+    np.testing.assert_array_equal(np.asarray(s1.info["stage"]), [1, 0, 1, 1])
+    np.testing.assert_array_equal(np.asarray(s1.info["stages_met"]), [0, 0, 1, 2])
+    np.testing.assert_array_equal(np.asarray(s1.done), [0, 0, 0, 1])
+    np.testing.assert_array_equal(np.asarray(s1.metrics["success"]), [0, 0, 0, 1])
+    np.testing.assert_array_equal(np.asarray(g[3].info["stage"]), [1, 1, 1, 1])
+    assert bool(env.is_caged(_world(s1.data, 2)))  # the cube went along with the hand
+    _assert_same_trajectory(g, r)
+
+
+def _assert_same_trajectory(got, ref, atol=0.0):
+    """Equal data, obs, reward, done, metrics and info (but the deferred-move keys, which
+    the reference lacks) at every step: bitwise, or within `atol` (then of `data` only qpos
+    and qvel: rounding gets amplified in contact accelerations and forces)."""
+    for i, (sg, sr) in enumerate(zip(got, ref, strict=True)):
+        parts = {p: (getattr(sg, p), getattr(sr, p)) for p in ("obs", "reward", "done")}
+        data = (
+            (sg.data, sr.data)
+            if atol == 0
+            else ((sg.data.qpos, sg.data.qvel), (sr.data.qpos, sr.data.qvel))
+        )
+        parts.update(metrics=(sg.metrics, sr.metrics), data=data)
+        keys = [k for k in sr.info if k not in _PHASE_KEYS]
+        parts.update({f"info[{k}]": (sg.info[k], sr.info[k]) for k in keys})
+        for name, (x, y) in parts.items():
+            jax.tree.map(
+                lambda a, b, n=name, i=i: np.testing.assert_allclose(
+                    np.asarray(a), np.asarray(b), rtol=0, atol=atol, err_msg=f"step {i + 1} {n}"
+                ),
+                x,
+                y,
+            )
+
+
+def test_guard_skips_sequencing_when_no_world_advances(guarded_vs_always):
+    """The IK move runs only on steps 1 and 4 (a stage ended in some world); the reference,
+    like the code before the guard, evaluates it in every world on every step."""
+    _, out, _, _ = guarded_vs_always
+    guarded, always = out["guarded"][1], out["always"][1]
+    assert all(c > 0 for c in always), always
+    assert [c > 0 for c in guarded] == [True, False, False, True, False, False], guarded
+
+
+@pytest.mark.slow
+def test_unwrapped_step_and_action_repeat_match_always_sequence(guarded_vs_always, monkeypatch):
+    """The contract beyond `VmapWrapper`: the task's own `step` (its per-world `lax.cond`)
+    under a bare `vmap`, and `EpisodeWrapper(action_repeat=2)` (the move inside the repeat
+    loop), both step like the always-sequence reference from its previous state, to float
+    rounding (the programs fuse differently): atol 1e-6 for one step (measured <= 2e-7);
+    1e-3 for a 2-sub-step repeat, where the carried cube's rounding goes through one more
+    contact sub-step (measured 1.9e-4 on its qvel; a move skipped between sub-steps would
+    be off by cm)."""
+    env, out, s0, acts = guarded_vs_always
+    monkeypatch.setattr(env, "config", dataclasses.replace(env.config, approach_noise=0.01))
+
+    def one_step_each(step, ref, repeat):
+        prev = [s0] + ref[:-1]
+        return [step(p, acts[i]) for i, p in enumerate(prev[:repeat])]
+
+    ref = out["always"][0]
+    step = jax.jit(jax.vmap(EpisodeWrapper(env, env.episode_length).step))
+    _assert_same_trajectory(one_step_each(step, ref, _GUARD_STEPS), ref, atol=1e-6)
+    assert not EpisodeWrapper(env, 50, action_repeat=2).has_sequence_phase
+    trajs = {}
+    for name, task in (("always", _AlwaysSequence(env)), ("guarded", env)):
+        stack = VmapWrapper(EpisodeWrapper(task, env.episode_length, action_repeat=2))
+        step, st, trajs[name] = jax.jit(stack.step), s0, []
+        for i in range(3):
+            st = step(st, acts[i])
+            trajs[name].append(st)
+    ref = trajs["always"]
+    np.testing.assert_array_equal(np.asarray(ref[1].info["stage"]), [1, 1, 1, 1])
+    got = one_step_each(jax.jit(stack.step), ref, 3)
+    _assert_same_trajectory(got, ref, atol=1e-3)

@@ -167,6 +167,26 @@ def test_peer_psl_obs_perceives_the_can():
 
 
 @pytest.mark.slow
+def test_peer_reset_seed_fixes_the_placement_whatever_came_before():
+    """Episode `seed` is reproducible on its own: robosuite 1.5 samples placements from the
+    env's own generator, which `reset` re-seeds (it once followed the previous episode)."""
+    _need_peer()
+    scene = R.RobosuiteScene("PickPlaceCan")
+    try:
+
+        def can(seed):
+            scene.reset(seed)
+            hdr, _ = scene.env.call("psl_obs", cameras=[], true_bodies=["Can_main"])
+            return np.asarray(hdr["true_pos"]["Can_main"])
+
+        a, b, a_again = can(3), can(5), can(3)
+        np.testing.assert_allclose(a_again, a, atol=1e-9)
+        assert np.linalg.norm(a[:2] - b[:2]) > 1e-3
+    finally:
+        scene.close()
+
+
+@pytest.mark.slow
 def test_psl_lift_episode_succeeds():
     _need_peer()
     out = R.run("Lift", episodes=1, seed=0)
@@ -465,3 +485,26 @@ def test_outside_box_drops_the_held_objects_own_points():
     pts = np.array([[0.5, 0.0, 0.09], [0.56, 0.035, 0.09], [0.5, 0.0, 0.075], [0.5, 0.0, 0.065]])
     out = outside_box(pts, hand_pos, hand_rot, box, margin=0.01)
     np.testing.assert_array_equal(out, pts[[1, 3]])
+
+
+def test_grasp_yaw_alternatives_order_and_width_limit():
+    """Fallback grasp yaws: a can (round top, 6.6 cm) allows every 15 degree yaw, nearest
+    the first choice first, each away from it and from its half-turn twin; a 10 x 4 cm box
+    only those whose closing width fits the 8 cm opening with margin (+-15 deg), none past."""
+    a = np.linspace(0, 2 * np.pi, 180, endpoint=False)
+    can = np.stack([0.033 * np.cos(a), 0.033 * np.sin(a), np.zeros_like(a)], 1)
+    first = R.grasp_yaw(can, [0.0, 1.0, 0.0])
+    alts = np.degrees(R.grasp_yaw_alternatives(can, [0.0, 1.0, 0.0], first))
+    assert first == 0.0 and len(alts) == 11
+    np.testing.assert_allclose(sorted(np.abs(alts))[:2], [15.0, 15.0])
+    assert abs(alts[-1]) >= 60.0 - 1e-9
+    assert not np.any(np.isclose(np.abs(alts), 0.0))
+    g = np.stack(np.meshgrid(np.linspace(-0.05, 0.05, 21), np.linspace(-0.02, 0.02, 9)), -1)
+    box = np.c_[g.reshape(-1, 2), np.zeros(g.size // 2)]
+    for yaw0 in (0.0, 0.6):  # the box turned: its alternatives turn with it
+        c, s = np.cos(yaw0), np.sin(yaw0)
+        turned = box @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        first = R.grasp_yaw(turned, [0.0, 1.0, 0.0])
+        alts = R.grasp_yaw_alternatives(turned, [0.0, 1.0, 0.0], first)
+        off = [np.degrees(R.wrap(y - first, np.pi)) for y in alts]
+        assert len(alts) == 2 and all(9.0 < abs(o) < 21.0 for o in off), off

@@ -22,6 +22,16 @@ from envs_mjx.core.env import Env, State, Wrapper, tree_where
 RandomizationFn = Callable[[Any, jax.Array], tuple[Any, Any]]
 
 
+def _has_sequence_phase(env: Env) -> bool:
+    return bool(getattr(env, "has_sequence_phase", False))
+
+
+def _sequence_where_pending(env: Env, state: State) -> State:
+    """Unbatched: `env.sequence_phase` under a per-world `lax.cond`."""
+    pending = state.info["sequence_pending"]
+    return jax.lax.cond(pending, env.sequence_phase, lambda s: s, state)
+
+
 class EpisodeWrapper(Wrapper):
     """Counts steps, truncates at `episode_length`, accumulates `info['episode_metrics']`.
 
@@ -42,6 +52,12 @@ class EpisodeWrapper(Wrapper):
     def episode_length(self) -> int:
         return self._episode_length
 
+    @property
+    def has_sequence_phase(self) -> bool:
+        # With action_repeat > 1 each sub-step must start from the previous one's move, so
+        # the phase runs inside the repeat loop and nothing is left pending for the batch.
+        return _has_sequence_phase(self.env) and self.action_repeat == 1
+
     def reset(self, key: jax.Array) -> State:
         state = self.env.reset(key)
         info = dict(state.info)
@@ -59,8 +75,12 @@ class EpisodeWrapper(Wrapper):
         prev_done = info["episode_done"]
         steps = jnp.where(prev_done > 0, 0, info["steps"])
 
+        inline = _has_sequence_phase(self.env) and self.action_repeat > 1
+
         def body(s, _):
             ns = self.env.policy_step(s, action)
+            if inline:
+                ns = _sequence_where_pending(self.env, ns)
             return ns, ns.reward
 
         nstate, rewards = jax.lax.scan(
@@ -79,6 +99,36 @@ class EpisodeWrapper(Wrapper):
         ninfo = dict(nstate.info)
         ninfo.update(steps=steps, truncation=truncation, episode_done=done, episode_metrics=ep)
         return nstate.replace(reward=reward, done=done, info=ninfo)
+
+    def sequence_phase(self, state: State) -> State:
+        """The task's deferred move (action_repeat 1) with this step's bookkeeping redone:
+        the move changes done/reward/metrics only where it made the world (un)diverge, so
+        elsewhere the sums get exactly + 0."""
+        new = self.env.sequence_phase(state)
+        at_limit = state.info["steps"] >= self._episode_length
+        done = jnp.where(at_limit, 1.0, new.done)
+        ep = dict(new.info["episode_metrics"])
+        ep["sum_reward"] = ep["sum_reward"] + (new.reward - state.reward)
+        for k in new.metrics:
+            ep[k] = ep[k] + (new.metrics[k] - state.metrics[k])
+        info = {
+            **new.info,
+            "truncation": jnp.where(at_limit, 1.0 - new.done, 0.0),
+            "episode_done": done,
+            "episode_metrics": ep,
+        }
+        return new.replace(done=done, info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Unbatched: `policy_step`, the sequence phase where pending, the terminal phase."""
+        state = self.policy_step(state, action)
+        if self.has_sequence_phase:
+            state = _sequence_where_pending(self, state)
+        if self.has_terminal_phase:
+            state = jax.lax.cond(
+                state.info["terminal_pending"], self.terminal_phase, lambda s: s, state
+            )
+        return state
 
     def terminal_phase(self, state: State) -> State:
         new = self.env.terminal_phase(state)
@@ -148,8 +198,16 @@ class VmapWrapper(Wrapper):
         pending = state.info["terminal_pending"]
         return tree_where(pending, self._vmap(self.env.terminal_phase, 1)(state), state)
 
+    def sequence_phase(self, state: State) -> State:
+        pending = state.info["sequence_pending"]
+        return tree_where(pending, self._vmap(self.env.sequence_phase, 1)(state), state)
+
     def step(self, state: State, action: jax.Array) -> State:
         state = self.policy_step(state, action)
+        if _has_sequence_phase(self.env):
+            state = jax.lax.cond(
+                jnp.any(state.info["sequence_pending"]), self.sequence_phase, lambda s: s, state
+            )
         if self.has_terminal_phase:
             state = jax.lax.cond(
                 jnp.any(state.info["terminal_pending"]), self.terminal_phase, lambda s: s, state

@@ -29,6 +29,9 @@ eef_pos [3], eef_rot [9] (grip site), success} in the world frame:
   psl_track      {resolution, steps_per, settle, gripper (-1 open / +1 closed)?}
                  + arrays path [T, 7] -> R (joint PD + gravity compensation tracking)
   psl_set_joints arrays q [7] -> R (teleport: qpos + forward)
+  psl_wrist      {mount_pos [3], mount_quat [4] (in robot0_right_hand), fovy, size [h, w],
+                 hide_robot} -> R + qd [7] + arrays wrist_depth float32 [h, w] z-depth (m),
+                 wrist_body int32 [h, w], wrist_ext [4, 4] (learned skills' wrist camera)
 """
 
 from __future__ import annotations

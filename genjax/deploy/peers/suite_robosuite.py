@@ -153,6 +153,52 @@ class PSLMixin:
                                   for n in req["true_joints"]}  # fmt: skip
         return state, out
 
+    def op_psl_wrist(self, req, arrays):
+        """The learned skills' wrist camera: z-depth (m) and body ids at `size` [h, w] from a
+        camera at `mount_pos` [3] / `mount_quat` [4] (wxyz, MuJoCo camera axes) in
+        `robot0_right_hand`, vertical FOV `fovy` (deg); with `hide_robot` the arm's and
+        gripper's geoms are left out of the render (the MJX student's camera sees no robot).
+        robosuite's `robot0_eye_in_hand` camera sits in that body (pos 0.05 0 0, fovy 75,
+        turned 90 deg about its axis from ours); its model pose and FOV are set to the mount
+        given (nothing else renders it here: `use_camera_obs` is off). Also the arm's
+        joint velocities `qd` [7] (rad/s) with the robot state."""
+        sim, r = self.env.sim, self.robot
+        m, d = sim.model, sim.data
+        cid = m.camera_name2id("robot0_eye_in_hand")
+        if m.cam_bodyid[cid] != m.body_name2id("robot0_right_hand"):
+            raise RuntimeError("psl_wrist: robot0_eye_in_hand is not on robot0_right_hand")
+        m.cam_pos[cid] = np.asarray(req["mount_pos"], float)
+        m.cam_quat[cid] = np.asarray(req["mount_quat"], float)
+        m.cam_fovy[cid] = float(req["fovy"])
+        import mujoco
+
+        mujoco.mj_camlight(m._model, d._data)  # the camera's world pose from the new mount
+        h, w = (int(x) for x in req["size"])
+        hidden = None
+        if req.get("hide_robot", True):
+            if not hasattr(self, "_robot_geoms"):
+                names = [m.body_id2name(i) or "" for i in range(m.nbody)]
+                robot = {i for i, n in enumerate(names) if n.startswith(("robot0_", "gripper0_"))}
+                self._robot_geoms = np.flatnonzero(np.isin(m.geom_bodyid, list(robot)))
+            hidden = np.array(m.geom_group[self._robot_geoms])
+            m.geom_group[self._robot_geoms] = 5  # a group robosuite's render option hides
+        try:
+            _, depth = sim.render(w, h, camera_name="robot0_eye_in_hand", depth=True)
+            seg = sim.render(w, h, camera_name="robot0_eye_in_hand", segmentation=True)
+        finally:
+            if hidden is not None:
+                m.geom_group[self._robot_geoms] = hidden
+        geom = np.where(seg[..., 0] == 5, seg[..., 1], -1)  # mjOBJ_GEOM = 5
+        body = np.where(geom >= 0, m.geom_bodyid[np.maximum(geom, 0)], -1)
+        state = self._robot_state()
+        state["qd"] = [float(x) for x in d.qvel[r._ref_joint_vel_indexes]]
+        out = {
+            "wrist_depth": real_depth(m, depth[::-1]).astype(np.float32),  # row 0 at the top
+            "wrist_body": body[::-1].astype(np.int32),
+            "wrist_ext": camera_to_world(d.cam_xpos[cid], d.cam_xmat[cid]),
+        }
+        return state, out
+
     def op_psl_track(self, req, arrays):
         """Tracks a joint path [T, 7] (rad) with a joint PD + gravity compensation on the arm's
         torque actuators (the gripper holds `gripper`: -1 open / +1 closed, or its last
@@ -250,7 +296,13 @@ class Peer(PSLMixin):
         return np.concatenate([o["robot0_proprio-state"], o.get("object-state", np.zeros(0))])
 
     def reset(self, seed: int) -> np.ndarray:
-        np.random.seed(seed)  # robosuite's placement samplers draw from the global generator
+        """Episode `seed` whatever came before: robosuite 1.5's placement samplers draw
+        from the env's own `rng` (a Generator they hold a reference to, so it is re-seeded
+        in place); older code used the global generator."""
+        np.random.seed(seed)
+        rng = getattr(self.env, "rng", None)
+        if isinstance(rng, np.random.Generator):
+            rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
         self.obs = self._flat(self.env.reset())
         return self.obs
 

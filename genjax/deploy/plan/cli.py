@@ -2,13 +2,14 @@
 
     genjax psl --task tabletop-pick-place --episodes N [--backend cached|llm] [--seed S]
                [--neural-mp CKPT] [--timeout 25]
-    genjax psl --task robosuite:<Task> --skills scripted --episodes N [--noise SIGMA]
+    genjax psl --task robosuite:<Task> --skills scripted|DIR --episodes N [--noise SIGMA]
                [--video OUT.mp4] [--json OUT]
     genjax psl --show-plan TASK [--backend cached|llm]
 
 Runs the CPU PSL pipeline (plan -> sequence -> scripted local policy per stage) and prints
 JSON with success and stages completed. robosuite tasks run in the robosuite peer venv
-(`genjax peers install robosuite`) through `robosuite_scene` (tasks: its `TASKS`).
+(`genjax peers install robosuite`) through `robosuite_scene` (tasks: its `TASKS`); `--skills
+DIR` runs exported ManipGen students on the wrist camera (`learned_skills`).
 """
 
 from __future__ import annotations
@@ -29,7 +30,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--timeout", type=int, default=25, help="steps per stage before timing out")
     p.add_argument("--neural-mp", default=None, help="Neural MP export/run dir for reaching")
     p.add_argument("--show-plan", metavar="TASK", help="print the parsed plan of TASK and exit")
-    p.add_argument("--skills", default="scripted", help="local policies: 'scripted' (robosuite)")
+    p.add_argument("--skills", default="scripted",
+                   help="robosuite local policies: 'scripted', or a folder of exported "
+                        "students, one per skill (DIR/pick, DIR/place, ...)")  # fmt: skip
     p.add_argument("--noise", type=float, default=0.0, help="target pose noise std (m)")
     p.add_argument("--video", default=None, help="mp4 of the first episode (robosuite)")
     p.add_argument("--json", default=None, help="also write the JSON summary here")
@@ -43,6 +46,7 @@ def main(argv: list[str]) -> int:
                                      for x in out.pruned]}))  # fmt: skip
         return 0
     if a.task.startswith("robosuite:"):
+        from envs_mjx.core.config import ConfigError
         from genjax.deploy.plan import robosuite_scene as R
 
         name = a.task.partition(":")[2]
@@ -51,7 +55,7 @@ def main(argv: list[str]) -> int:
         try:
             out = R.run(name, a.episodes, a.seed, a.noise, a.skills, a.video, a.backend,
                         log=lambda m: print(m, file=sys.stderr))  # fmt: skip
-        except NotImplementedError as e:
+        except (NotImplementedError, ConfigError) as e:
             p.error(str(e))
         text = json.dumps(out)
         if a.json:

@@ -394,10 +394,14 @@ class PSLPipeline:
             rot = sc.stage_rot(step, frames) if hasattr(sc, "stage_rot") else None
             # ... and shift the stage's TCP target (e.g. over a nut's handle, not its centre)
             shift = sc.stage_shift(step, frames) if hasattr(sc, "stage_shift") else None
+            # ... and offer other rotations when that one's goal is blocked (a grasp's other
+            # finger yaws between neighbours); the scene then holds the one planned to
+            alts = sc.stage_rot_alternatives(step) if hasattr(sc, "stage_rot_alternatives") else ()
             try:
                 reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
                                              held=self.held, hand_pose=hand, target_noise=noise,
-                                             target_rot=rot, target_shift=shift)  # fmt: skip
+                                             target_rot=rot, target_shift=shift,
+                                             target_rot_alternatives=alts)  # fmt: skip
                 if reach.status == "invalid start" and self.retreat:
                     # start-state recovery: a held object or the fingers graze the cloud after
                     # the last stage (e.g. a flat object just off the floor); rise and replan
@@ -410,19 +414,23 @@ class PSLPipeline:
                     reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
                                                  held=self.held, hand_pose=hand,
                                                  target_noise=noise, target_rot=rot,
-                                                 target_shift=shift)  # fmt: skip
+                                                 target_shift=shift,
+                                                 target_rot_alternatives=alts)  # fmt: skip
                 if reach.status == "invalid goal" and self.goal_rise > 0:
                     up = np.array([0.0, 0.0, self.goal_rise])
                     reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
                                                  held=self.held, hand_pose=hand,
                                                  target_noise=noise, target_rot=rot,
-                                                 target_shift=up if shift is None else shift + up)  # fmt: skip
+                                                 target_shift=up if shift is None else shift + up,
+                                                 target_rot_alternatives=alts)  # fmt: skip
             except LookupError:  # the stage's (or the held) object is out of every view
                 reports.append(StageReport(step.target, step.condition, "not visible", 0, False))
                 break
             if reach.path is None:
                 reports.append(StageReport(step.target, step.condition, reach.status, 0, False))
                 break
+            if rot is not None and reach.rot is not None and not np.allclose(reach.rot, rot):
+                sc.use_stage_rot(reach.rot)  # an alternative rotation was planned to
             sc.track(reach.path)
             self.policy.reset(step.condition)
             self._target = None

@@ -32,12 +32,18 @@ points at the robot, `place_turns`; the held nut's centre re-measured over the p
 door about its hinge; `door_pose` / `door_angle` perceive it) in the thesis' single
 ("door handle", "grasp") stage, which ends on the opened condition and gets 80 steps, not 25
 (`RobosuiteTask.stage_timeout`). `stage_shift`/`stage_rot`/`extend_obs`/`stage_done` are the
-scene hooks the pipeline calls. Exported ManipGen skills are not wired here (`run(skills=...)`).
+scene hooks the pipeline calls.
+
+Learned local policies (`run(skills=DIR)`): exported ManipGen students per skill
+(`genjax.deploy.plan.learned_skills`), fed the wrist camera `wrist_frame` renders in the peer
+at our Panda's `wrist_cam` mount (84 x 84, 46 deg, the robot hidden as in MJX).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import time
 
 import numpy as np
 
@@ -275,22 +281,53 @@ def rot_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _grasp_widths(points: np.ndarray, closing_dir, top: float, step_deg: float):
+    """(yaws [Y] rad on a `step_deg` grid over [-pi/2, pi/2), widths [Y] m): the extent of
+    the object's top `top` m of points [N, 3] along the closing direction `closing_dir` [3]
+    turned by each yaw about z."""
+    p = np.asarray(points, float)
+    p = p[p[:, 2] >= p[:, 2].max() - top][:, :2]
+    d0 = np.asarray(closing_dir, float)[:2]
+    d0 = d0 / np.linalg.norm(d0)
+    yaws = np.radians(np.arange(-90, 90, step_deg))
+    dirs = np.stack([np.cos(yaws) * d0[0] - np.sin(yaws) * d0[1],
+                     np.sin(yaws) * d0[0] + np.cos(yaws) * d0[1]], 1)  # fmt: skip
+    proj = p @ dirs.T  # [N, Y]
+    return yaws, proj.max(0) - proj.min(0)
+
+
 def grasp_yaw(points: np.ndarray, closing_dir, top: float = 0.02, tie: float = 0.004) -> float:
     """Yaw (rad, in [-pi/2, pi/2)) about z that turns the fingers' closing direction
     `closing_dir` [3] (hand y in the base frame) across the narrowest extent of the
     object's top `top` m of points [N, 3]; among yaws within `tie` m of the narrowest, the
     smallest |yaw| (a can keeps the sequencing yaw). 2 degree grid."""
-    p = np.asarray(points, float)
-    p = p[p[:, 2] >= p[:, 2].max() - top][:, :2]
-    d0 = np.asarray(closing_dir, float)[:2]
-    d0 = d0 / np.linalg.norm(d0)
-    yaws = np.radians(np.arange(-90, 90, 2.0))
-    dirs = np.stack([np.cos(yaws) * d0[0] - np.sin(yaws) * d0[1],
-                     np.sin(yaws) * d0[0] + np.cos(yaws) * d0[1]], 1)  # fmt: skip
-    proj = p @ dirs.T  # [N, Y]
-    width = proj.max(0) - proj.min(0)
+    yaws, width = _grasp_widths(points, closing_dir, top, 2.0)
     ok = width <= width.min() + tie
     return float(yaws[ok][np.argmin(np.abs(yaws[ok]))])
+
+
+def grasp_yaw_alternatives(points: np.ndarray, closing_dir, first: float, top: float = 0.02,
+                           max_width: float = 0.075, step_deg: float = 15.0) -> list[float]:  # fmt: skip
+    """Other grasp yaws (rad) after `first` (the `grasp_yaw` choice), for when its goal is
+    blocked, e.g. a neighbour beside the fingers: the `step_deg` grid's yaws at least half a
+    step from `first` whose closing width is at most `max_width` m (the Panda opens 0.08),
+    narrowest first, ties nearer `first` first (a can: every yaw, nearest first)."""
+    yaws, width = _grasp_widths(points, closing_dir, top, step_deg)
+    apart = np.abs((yaws - first + np.pi / 2) % np.pi - np.pi / 2)  # a half turn: same grasp
+    keep = (apart >= np.radians(step_deg) / 2) & (width <= max_width)
+    order = np.lexsort((apart[keep], np.round(width[keep], 3)))
+    return [float(y) for y in yaws[keep][order]]
+
+
+def top_centre(points: np.ndarray, layer: float = 0.01) -> np.ndarray:
+    """xy centre [2] of an object's top `layer` m of points [N, 3]: the middle of their xy
+    bounding box. The cameras see an object's near sides and its top, so the mean of its
+    points leans toward them (~1 cm for robosuite's can from its three views); the top face
+    is seen whole from above, and its box centre is within ~2 mm (`grasp_centre_error` in
+    the results)."""
+    p = np.asarray(points, float)
+    top = p[p[:, 2] >= p[:, 2].max() - layer][:, :2]
+    return (top.min(0) + top.max(0)) / 2
 
 
 def nut_pose(points: np.ndarray, ring: float, layer: float = 0.012):
@@ -689,10 +726,15 @@ class RobosuiteScene:
         self._state: dict = {}
         self.down_rot: np.ndarray | None = None
         self.hold_rot: np.ndarray | None = None
+        self._rot_alts: list[np.ndarray] = []  # `stage_rot_alternatives`
         self.gripper = 0.04
         self._ik = None
         self.door_est: dict | None = None  # door geometry at the stage start (`door_pose`)
         self.door_rot0: np.ndarray | None = None
+        #: learned skills: the `psl_wrist` request (`wrist_request`; None: no wrist camera)
+        self.wrist: dict | None = None
+        self.wrist_s: list[float] = []  # seconds per wrist render round trip
+        self._grasped: str | None = None  # target of the last grasp stage (a place's object)
 
     # --------------------------------------------------------------- state
     def _set_state(self, hdr: dict) -> None:
@@ -722,6 +764,9 @@ class RobosuiteScene:
         grasp the top-down rotation turned about z to close across the object's narrowest
         top extent (`grasp_yaw`); later stages keep the grasp's rotation."""
         nuts = self.spec.nuts
+        self._rot_alts = []
+        if step.condition == "grasp":
+            self._grasped = step.target
         if self.spec.door and step.target == self.spec.door[0]:
             handle, panel = (P.object_cloud(frames, self.segmenter, lab, self.cloud)
                              for lab in self.spec.door)  # fmt: skip
@@ -742,11 +787,27 @@ class RobosuiteScene:
             elif len(pts):
                 yaw = grasp_yaw(pts, self.down_rot[:, 1])
                 self.hold_rot = rot_z(yaw) @ self.down_rot
+                self._rot_alts = [rot_z(y) @ self.down_rot
+                                  for y in grasp_yaw_alternatives(pts, self.down_rot[:, 1], yaw)]  # fmt: skip
         elif step.condition == "place" and step.target in self.spec.pegs and self._held_nut():
             pts = P.object_cloud(frames, self.segmenter, step.target, self.cloud)
             if len(pts):
                 self.hold_rot = self._place_rot(self._held_nut(), pts)
+        elif step.condition == "place":  # a held object over a region: any yaw will do
+            self._rot_alts = [rot_z(np.radians(s * d)) @ self.hold_rot
+                              for d in range(15, 181, 15) for s in (1, -1) if s * d > -180]  # fmt: skip
         return self.hold_rot
+
+    def stage_rot_alternatives(self, step) -> list[np.ndarray]:
+        """Rotations the sequencer may plan to instead of `stage_rot`'s when its goal is
+        blocked (computed by `stage_rot`, called first): a plain top-down grasp's other
+        finger yaws (`grasp_yaw_alternatives`), a region place's turns about z in 15 degree
+        steps (smallest first); none for nuts (their handle fixes the yaw) and the door."""
+        return list(self._rot_alts)
+
+    def use_stage_rot(self, rot) -> None:
+        """The sequencer planned to alternative `rot` [3, 3]: the stage holds it."""
+        self.hold_rot = np.asarray(rot, float)
 
     def _place_rot(self, label: str, peg_points: np.ndarray) -> np.ndarray:
         """TCP rotation that carries the held nut over the peg: the first of `place_turns`
@@ -811,6 +872,10 @@ class RobosuiteScene:
                 _, _, h = nut_pose(pts, self.spec.nuts[step.target][0])
                 self.nut_handle = h
                 return np.array([*(h[:2] - pts.mean(0)[:2]), 0.0])
+        if self._plain_grasp(step):  # aim at the top face's centre, not the points' mean
+            pts = P.object_cloud(frames, self.segmenter, step.target, self.cloud)
+            if len(pts):
+                return np.array([*(top_centre(pts) - pts.mean(0)[:2]), 0.0])
         if step.condition == "place" and step.target in self.spec.pegs and self._held_nut():
             pts = P.object_cloud(frames, self.segmenter, step.target, self.cloud)
             if len(pts):
@@ -821,12 +886,26 @@ class RobosuiteScene:
                 return np.array([*(xy - pts.mean(0)[:2] - off[:2]), 0.0])
         return None
 
+    def _plain_grasp(self, step) -> bool:
+        """A top-down grasp of an object (not a nut's handle, not the door's lever)."""
+        door = self.spec.door and step.target == self.spec.door[0]
+        return step.condition == "grasp" and step.target not in self.spec.nuts and not door
+
     def extend_obs(self, step, obs: dict, frames) -> dict:
-        """Nut and peg estimates for `NutPolicy` and the peg place check: the nut's
-        handle point and handle points (grasp), its held centre from the TCP and the
+        """A plain grasp's object position at its top face's centre (`top_centre`, z the
+        points' mean). Nut and peg estimates for `NutPolicy` and the peg place check: the
+        nut's handle point and handle points (grasp), its held centre from the TCP and the
         grasp-time offset, its cloud centre, the peg's top-face centre and top (place)."""
         nuts = self.spec.nuts
         out = dict(obs)
+        if self._plain_grasp(step) and len(obs["object_points"]):
+            out["object_pos"] = np.array([*top_centre(obs["object_points"]),
+                                          obs["object_pos"][2]])  # fmt: skip
+        if self.wrist is not None:  # learned skills: the raw wrist frame of the stage's object,
+            # rendered when the policy asks (its scripted phases need none)
+            label = self._grasped if step.condition == "place" else step.target
+            out["wrist"] = functools.partial(self.wrist_frame, label)
+            out["handle"] = bool(self.spec.door) and step.target == self.spec.door[0]
         if self.spec.door and step.target == self.spec.door[0]:
             out.update(door=self.door_est, grasp_rot=self.door_rot0)
             panel = P.object_cloud(frames, self.segmenter, self.spec.door[1], self.cloud)
@@ -909,6 +988,24 @@ class RobosuiteScene:
                                self.w2b @ a[f"{cam}_ext"], a[f"{cam}_body"]))  # fmt: skip
         return out
 
+    def wrist_frame(self, label: str | None) -> dict[str, np.ndarray]:
+        """The learned skills' raw wrist frame (peer op `psl_wrist`, the request in
+        `self.wrist`): z-depth `z` float32 [H, W] (m), `target` bool [H, W] (pixels of
+        `label`'s bodies), arm joints `q` [7] (rad) and velocities `qd` [7] (rad/s).
+        The camera is mounted on robosuite's `robot0_right_hand`, which is our hand frame
+        (same chain: link7 + 0.1065 m, -45 deg about z; `test_our_kinematics_reproduce_
+        robosuite_grip_site`), at our `wrist_cam` pose: the image equals the MJX student's
+        up to the renderer (OpenGL here, ray casting there; both z-depth, row 0 = camera
+        +y, column 0 = camera -x, pixel centres at half-integers)."""
+        t0 = time.perf_counter()
+        hdr, a = self.env.call("psl_wrist", **self.wrist)
+        self.wrist_s.append(time.perf_counter() - t0)
+        self._state = {k: v for k, v in hdr.items() if k != "qd"}
+        ids = self.segmenter.ids[label] if label in self.segmenter.ids else np.zeros(0, np.int32)
+        return {"z": a["wrist_depth"], "target": np.isin(a["wrist_body"], ids),
+                "body": a["wrist_body"], "q": np.asarray(hdr["q"], float),
+                "qd": np.asarray(hdr["qd"], float)}  # fmt: skip
+
     def object_half(self, label: str, points: np.ndarray) -> float:
         """Half height (m) of a held object from its cloud's vertical extent."""
         return float(np.ptp(points[:, 2]) / 2) if len(points) else 0.02
@@ -979,22 +1076,31 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
     from genjax.deploy.plan.pipeline import PSLPipeline
     from genjax.deploy.replay import _VideoWriter
 
-    if skills != "scripted":
-        raise NotImplementedError(
-            "skills: only 'scripted' local policies run in robosuite here; exported ManipGen "
-            "skills need their wrist-camera observation in the peer (not built)"
-        )
+    loaded = None
+    if skills != "scripted":  # learned: every skill the plan needs, loaded before the peer starts
+        from genjax.deploy.plan import learned_skills as L
+
+        loaded = L.load_skills(skills, L.task_skills(TASKS[task], backend))
     scene = RobosuiteScene(task, seed=seed, video=(240, 320) if video else None)
     try:
         timeout = scene.spec.stage_timeout or S.STAGE_TIMEOUT
         # nut tasks: after a place the open fingers straddle the peg (its top ~10 cm up)
         retreat = 5 if scene.spec.nuts else 3
-        pipe = PSLPipeline(scene, scripted_policy(task), backend=backend, noise=noise,
+        if loaded is None:
+            policy = scripted_policy(task)
+            label = f"scripted (genjax.deploy.plan.robosuite_scene.scripted_policy({task!r}))"
+        else:
+            scene.wrist = L.wrist_request(loaded)
+            policy = L.LearnedLocalPolicy(loaded, L.student_kinematics(scene.kinematics))
+            label = f"learned ({skills}: {', '.join(loaded)})"
+        pipe = PSLPipeline(scene, policy, backend=backend, noise=noise,
                            retreat=retreat, timeout=timeout, goal_rise=0.05)  # fmt: skip
-        reports, t0 = [], time.perf_counter()
+        reports, logs, t0 = [], [], time.perf_counter()
         for i in range(episodes):
             scene.record, scene.video_frames = bool(video) and i == 0, []
+            n_log = len(getattr(policy, "log", ()))
             r = pipe.run_episode(seed + i)
+            logs.append(list(getattr(policy, "log", ()))[n_log:])
             if scene.record:
                 w = _VideoWriter(video, fps=20)
                 for f in scene.video_frames:
@@ -1007,9 +1113,9 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
         seconds = time.perf_counter() - t0
     finally:
         scene.close()
-    return {
+    out = {
         "task": f"robosuite:{task}", "episodes": episodes, "seed": seed, "noise_sigma": noise,
-        "local_policy": f"scripted (genjax.deploy.plan.robosuite_scene.scripted_policy({task!r}))",
+        "local_policy": label,
         "success_rate": sum(r.success for r in reports) / len(reports),
         "avg_stages_completed": sum(int(r.stages_completed) for r in reports) / len(reports),
         "num_stages": reports[0].num_stages, "seconds": seconds,
@@ -1018,3 +1124,11 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
                              "reach": [s.reach_status for s in r.stages],
                              "steps": [s.steps for s in r.stages]} for r in reports],
     }  # fmt: skip
+    if loaded is not None:  # per executed skill: student steps, first-frame mask, depth range
+        from genjax.deploy.plan.learned_skills import stats_ms
+
+        for d, lg in zip(out["episodes_detail"], logs, strict=True):
+            d["skills"] = lg
+        out["per_step_ms"] = {"wrist_render": stats_ms(scene.wrist_s),
+                              "student": stats_ms(policy.student_s)}  # fmt: skip
+    return out

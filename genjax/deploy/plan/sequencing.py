@@ -63,6 +63,7 @@ class Reach:
     q_goal: np.ndarray  # [7]
     path: np.ndarray | None  # [T, 7] rad, None when planning failed
     status: str
+    rot: np.ndarray | None = None  # [3, 3] TCP rotation of the goal (an alternative's if used)
 
 
 def obstacle_spheres(points: np.ndarray, voxel: float) -> Obstacles:
@@ -128,13 +129,15 @@ class Sequencer:
 
     def reach(self, frames, q, label: str, condition: str, held: str | None = None,
               hand_pose=None, target_rot=None, target_noise=None,
-              target_shift=None) -> Reach:  # fmt: skip
+              target_shift=None, target_rot_alternatives=()) -> Reach:  # fmt: skip
         """Plans from joints `q` [7] to the region of `label` for `condition`. `held`: label
         of a grasped object (removed from the scene, its hull joins the robot); `hand_pose`:
         (pos [3], rot [3, 3]) of the hand, needed with `held`; `target_noise` [3] (m) is
         added to the estimated position (the thesis pose-noise ablation); `target_shift` [3]
         (m) to the TCP target (a scene's condition-specific correction, e.g. a held
-        object's offset from the TCP)."""
+        object's offset from the TCP). `target_rot_alternatives`: further TCP rotations (e.g.
+        a grasp's other finger yaws), tried in order when `target_rot`'s goal is out of IK
+        reach or in collision; the first valid one is planned to (`Reach.rot`)."""
         obj_pos, obj_pts = self.estimate(frames, label)
         if target_noise is not None:
             obj_pos = obj_pos + np.asarray(target_noise, float)
@@ -148,8 +151,10 @@ class Sequencer:
             target[2] = max(target[2], top + self.cfg.grasp_clearance)
         rot = self.down_rot if target_rot is None else target_rot
         q_goal, err = self.ik(q, target, rot)
-        if err > self.cfg.ik_tolerance:
-            return Reach(label, condition, obj_pos, target, q_goal, None, f"ik error {err:.3f}")
+        alts = [np.asarray(r, float) for r in target_rot_alternatives]
+        if err > self.cfg.ik_tolerance and not alts:
+            return Reach(label, condition, obj_pos, target, q_goal, None, f"ik error {err:.3f}",
+                         rot)  # fmt: skip
         exclude = (held,) if held else ()
         scene = P.scene_cloud(frames, self.segmenter, exclude, self.cfg.cloud)
         held_kw = {}
@@ -158,16 +163,30 @@ class Sequencer:
             held_kw["held_box"] = box = held_hull_box(held_pts, *hand_pose)
             if self.cfg.held_clear > 0:
                 scene = outside_box(scene, *hand_pose, box, self.cfg.held_clear)
+        checker = None
+        if self._nmp is None or alts:
+            checker = CollisionChecker(
+                obstacle_spheres(scene, self.cfg.collision_voxel), self.cfg.checker, self.kin,
+                **held_kw,
+            )  # fmt: skip
+        if alts and not (err <= self.cfg.ik_tolerance and checker.check(q_goal[None])[0]):
+            first = (q_goal, err)
+            for alt in alts:  # the first alternative rotation with a valid goal
+                qa, ea = self.ik(q, target, alt)
+                if ea <= self.cfg.ik_tolerance and checker.check(qa[None])[0]:
+                    q_goal, err, rot = qa, ea, alt
+                    break
+            else:
+                q_goal, err = first
+            if err > self.cfg.ik_tolerance:
+                return Reach(label, condition, obj_pos, target, q_goal, None,
+                             f"ik error {err:.3f}", rot)  # fmt: skip
         if self._nmp is not None:
             n = self._nmp.model_cfg.num_obstacle_points
             pts = scene[np.random.default_rng(0).choice(len(scene), n, len(scene) < n)]
             out = self._nmp.plan(q, q_goal, pts)
             status = "neural_mp reached" if out.reached else "neural_mp not reached"
-            return Reach(label, condition, obj_pos, target, q_goal, out.path, status)
-        checker = CollisionChecker(
-            obstacle_spheres(scene, self.cfg.collision_voxel), self.cfg.checker, self.kin,
-            **held_kw,
-        )  # fmt: skip
+            return Reach(label, condition, obj_pos, target, q_goal, out.path, status, rot)
         res = plan(checker, q, q_goal, self.cfg.expert)
         path = res.path if res.exact else None
-        return Reach(label, condition, obj_pos, target, q_goal, path, res.status)
+        return Reach(label, condition, obj_pos, target, q_goal, path, res.status, rot)

@@ -795,14 +795,14 @@ class RobosuiteScene:
                 self.hold_rot = self._place_rot(self._held_nut(), pts)
         elif step.condition == "place":  # a held object over a region: any yaw will do
             self._rot_alts = [rot_z(np.radians(s * d)) @ self.hold_rot
-                              for d in range(15, 181, 15) for s in (1, -1) if s * d > -180]  # fmt: skip
+                              for d in range(15, 91, 15) for s in (1, -1)]  # fmt: skip
         return self.hold_rot
 
     def stage_rot_alternatives(self, step) -> list[np.ndarray]:
         """Rotations the sequencer may plan to instead of `stage_rot`'s when its goal is
         blocked (computed by `stage_rot`, called first): a plain top-down grasp's other
         finger yaws (`grasp_yaw_alternatives`), a region place's turns about z in 15 degree
-        steps (smallest first); none for nuts (their handle fixes the yaw) and the door."""
+        steps up to 90 (smallest first; more would wind the wrist up for the next grasp); none for nuts (their handle fixes the yaw) and the door."""
         return list(self._rot_alts)
 
     def use_stage_rot(self, rot) -> None:

@@ -319,17 +319,6 @@ def grasp_yaw_alternatives(points: np.ndarray, closing_dir, first: float, top: f
     return [float(y) for y in yaws[keep][order]]
 
 
-def top_centre(points: np.ndarray, layer: float = 0.01) -> np.ndarray:
-    """xy centre [2] of an object's top `layer` m of points [N, 3]: the middle of their xy
-    bounding box. The cameras see an object's near sides and its top, so the mean of its
-    points leans toward them (~1 cm for robosuite's can from its three views); the top face
-    is seen whole from above, and its box centre is within ~2 mm (`grasp_centre_error` in
-    the results)."""
-    p = np.asarray(points, float)
-    top = p[p[:, 2] >= p[:, 2].max() - layer][:, :2]
-    return (top.min(0) + top.max(0)) / 2
-
-
 def nut_pose(points: np.ndarray, ring: float, layer: float = 0.012):
     """(centre [3], handle direction [3] (unit, horizontal), handle point [3]) of a flat nut
     from its cloud [N, 3]. Only the top `layer` m is used (the top face; the side faces
@@ -802,7 +791,8 @@ class RobosuiteScene:
         """Rotations the sequencer may plan to instead of `stage_rot`'s when its goal is
         blocked (computed by `stage_rot`, called first): a plain top-down grasp's other
         finger yaws (`grasp_yaw_alternatives`), a region place's turns about z in 15 degree
-        steps up to 90 (smallest first; more would wind the wrist up for the next grasp); none for nuts (their handle fixes the yaw) and the door."""
+        steps up to 90 (smallest first; more would wind the wrist up for the next grasp);
+        none for nuts (their handle fixes the yaw) and the door."""
         return list(self._rot_alts)
 
     def use_stage_rot(self, rot) -> None:
@@ -872,10 +862,6 @@ class RobosuiteScene:
                 _, _, h = nut_pose(pts, self.spec.nuts[step.target][0])
                 self.nut_handle = h
                 return np.array([*(h[:2] - pts.mean(0)[:2]), 0.0])
-        if self._plain_grasp(step):  # aim at the top face's centre, not the points' mean
-            pts = P.object_cloud(frames, self.segmenter, step.target, self.cloud)
-            if len(pts):
-                return np.array([*(top_centre(pts) - pts.mean(0)[:2]), 0.0])
         if step.condition == "place" and step.target in self.spec.pegs and self._held_nut():
             pts = P.object_cloud(frames, self.segmenter, step.target, self.cloud)
             if len(pts):
@@ -886,21 +872,12 @@ class RobosuiteScene:
                 return np.array([*(xy - pts.mean(0)[:2] - off[:2]), 0.0])
         return None
 
-    def _plain_grasp(self, step) -> bool:
-        """A top-down grasp of an object (not a nut's handle, not the door's lever)."""
-        door = self.spec.door and step.target == self.spec.door[0]
-        return step.condition == "grasp" and step.target not in self.spec.nuts and not door
-
     def extend_obs(self, step, obs: dict, frames) -> dict:
-        """A plain grasp's object position at its top face's centre (`top_centre`, z the
-        points' mean). Nut and peg estimates for `NutPolicy` and the peg place check: the
-        nut's handle point and handle points (grasp), its held centre from the TCP and the
+        """Nut and peg estimates for `NutPolicy` and the peg place check: the nut's
+        handle point and handle points (grasp), its held centre from the TCP and the
         grasp-time offset, its cloud centre, the peg's top-face centre and top (place)."""
         nuts = self.spec.nuts
         out = dict(obs)
-        if self._plain_grasp(step) and len(obs["object_points"]):
-            out["object_pos"] = np.array([*top_centre(obs["object_points"]),
-                                          obs["object_pos"][2]])  # fmt: skip
         if self.wrist is not None:  # learned skills: the raw wrist frame of the stage's object,
             # rendered when the policy asks (its scripted phases need none)
             label = self._grasped if step.condition == "place" else step.target

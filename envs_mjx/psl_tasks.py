@@ -39,7 +39,7 @@ Deferred sequencing (the batch guard): the same select would make every world pa
 `info['sequence_pending']` (with the move's key `sequence_key` and `sequence_held`) and
 `sequence_phase(state)` performs the move and recomputes what depends on the moved world
 (obs, `stage_start`, divergence masking, from this step's raw terms and flags kept in
-`info['step_raw']`). `step` = `policy_step` + `sequence_phase` under `lax.cond` (correct
+`info['step_raw']`). `Env.step` = `policy_step` + `sequence_phase` under `lax.cond` (correct
 unbatched, alone); `envs_mjx.core.wrappers.VmapWrapper` instead runs the vmapped phase once
 per batch under `lax.cond(any(pending))`, as it runs a terminal phase, so steps on which no
 world advanced skip the IK. Both give the same states, rewards and RNG stream as sequencing
@@ -567,12 +567,6 @@ class _PslTask(PandaTableTask):
         obs / reward / done from the moved world."""
         data, info = self._apply_sequence(state.data, state.info)
         return self._finish(state, data, info)
-
-    def step(self, state: State, action: jax.Array) -> State:
-        """`policy_step` + `sequence_phase` where pending (unbatched; under a bare `vmap`
-        the cond is a select and every world pays the IK: batch through `VmapWrapper`)."""
-        state = self.policy_step(state, action)
-        return jax.lax.cond(state.info["sequence_pending"], self.sequence_phase, lambda s: s, state)
 
 
 class PslPickPlaceEnv(_PslTask):

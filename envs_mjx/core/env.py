@@ -46,6 +46,9 @@ class Env(abc.ABC):
 
     #: Set by tasks with an end-of-episode scripted motion (see module docstring).
     has_terminal_phase: bool = False
+    #: Set by tasks whose `policy_step` leaves a costly move for `sequence_phase` where
+    #: `state.info['sequence_pending']` (PSL's stage-advance IK; `envs_mjx.psl_tasks`).
+    has_sequence_phase: bool = False
 
     @abc.abstractmethod
     def reset(self, key: jax.Array) -> State:
@@ -60,9 +63,19 @@ class Env(abc.ABC):
         `state.info['terminal_pending']` is true. Identity by default."""
         return state
 
+    def sequence_phase(self, state: State) -> State:
+        """Runs the move `policy_step` deferred; only called where
+        `state.info['sequence_pending']` is true. Identity by default."""
+        return state
+
     def step(self, state: State, action: jax.Array) -> State:
-        """`policy_step` followed, where due, by the terminal phase (unbatched)."""
+        """`policy_step` followed, where due, by the sequence and terminal phases
+        (unbatched; `VmapWrapper` runs each once per batch instead)."""
         state = self.policy_step(state, action)
+        if self.has_sequence_phase:
+            state = jax.lax.cond(
+                state.info["sequence_pending"], self.sequence_phase, lambda s: s, state
+            )
         if self.has_terminal_phase:
             state = jax.lax.cond(
                 state.info["terminal_pending"], self.terminal_phase, lambda s: s, state
@@ -105,17 +118,16 @@ class Wrapper(Env):
     def terminal_phase(self, state: State) -> State:
         return self.env.terminal_phase(state)
 
-    def step(self, state: State, action: jax.Array) -> State:
-        state = self.policy_step(state, action)
-        if self.has_terminal_phase:
-            state = jax.lax.cond(
-                state.info["terminal_pending"], self.terminal_phase, lambda s: s, state
-            )
-        return state
+    def sequence_phase(self, state: State) -> State:
+        return self.env.sequence_phase(state)
 
     @property
     def has_terminal_phase(self) -> bool:  # type: ignore[override]
         return self.env.has_terminal_phase
+
+    @property
+    def has_sequence_phase(self) -> bool:  # type: ignore[override]
+        return self.env.has_sequence_phase
 
     @property
     def action_size(self) -> int:

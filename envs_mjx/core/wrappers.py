@@ -22,16 +22,6 @@ from envs_mjx.core.env import Env, State, Wrapper, tree_where
 RandomizationFn = Callable[[Any, jax.Array], tuple[Any, Any]]
 
 
-def _has_sequence_phase(env: Env) -> bool:
-    return bool(getattr(env, "has_sequence_phase", False))
-
-
-def _sequence_where_pending(env: Env, state: State) -> State:
-    """Unbatched: `env.sequence_phase` under a per-world `lax.cond`."""
-    pending = state.info["sequence_pending"]
-    return jax.lax.cond(pending, env.sequence_phase, lambda s: s, state)
-
-
 class EpisodeWrapper(Wrapper):
     """Counts steps, truncates at `episode_length`, accumulates `info['episode_metrics']`.
 
@@ -56,7 +46,7 @@ class EpisodeWrapper(Wrapper):
     def has_sequence_phase(self) -> bool:
         # With action_repeat > 1 each sub-step must start from the previous one's move, so
         # the phase runs inside the repeat loop and nothing is left pending for the batch.
-        return _has_sequence_phase(self.env) and self.action_repeat == 1
+        return self.env.has_sequence_phase and self.action_repeat == 1
 
     def reset(self, key: jax.Array) -> State:
         state = self.env.reset(key)
@@ -75,12 +65,13 @@ class EpisodeWrapper(Wrapper):
         prev_done = info["episode_done"]
         steps = jnp.where(prev_done > 0, 0, info["steps"])
 
-        inline = _has_sequence_phase(self.env) and self.action_repeat > 1
+        inline = self.env.has_sequence_phase and self.action_repeat > 1
 
         def body(s, _):
             ns = self.env.policy_step(s, action)
             if inline:
-                ns = _sequence_where_pending(self.env, ns)
+                ns = jax.lax.cond(ns.info["sequence_pending"], self.env.sequence_phase,
+                                  lambda x: x, ns)  # fmt: skip
             return ns, ns.reward
 
         nstate, rewards = jax.lax.scan(
@@ -118,17 +109,6 @@ class EpisodeWrapper(Wrapper):
             "episode_metrics": ep,
         }
         return new.replace(done=done, info=info)
-
-    def step(self, state: State, action: jax.Array) -> State:
-        """Unbatched: `policy_step`, the sequence phase where pending, the terminal phase."""
-        state = self.policy_step(state, action)
-        if self.has_sequence_phase:
-            state = _sequence_where_pending(self, state)
-        if self.has_terminal_phase:
-            state = jax.lax.cond(
-                state.info["terminal_pending"], self.terminal_phase, lambda s: s, state
-            )
-        return state
 
     def terminal_phase(self, state: State) -> State:
         new = self.env.terminal_phase(state)
@@ -204,7 +184,7 @@ class VmapWrapper(Wrapper):
 
     def step(self, state: State, action: jax.Array) -> State:
         state = self.policy_step(state, action)
-        if _has_sequence_phase(self.env):
+        if self.env.has_sequence_phase:
             state = jax.lax.cond(
                 jnp.any(state.info["sequence_pending"]), self.sequence_phase, lambda s: s, state
             )

@@ -508,3 +508,13 @@ def test_grasp_yaw_alternatives_order_and_width_limit():
         alts = R.grasp_yaw_alternatives(turned, [0.0, 1.0, 0.0], first)
         off = [np.degrees(R.wrap(y - first, np.pi)) for y in alts]
         assert len(alts) == 2 and all(9.0 < abs(o) < 21.0 for o in off), off
+
+
+def test_region_place_turns_stop_at_a_quarter_turn():
+    down = np.diag([1.0, -1.0, -1.0])  # a top-down TCP
+    turns = R.region_place_turns(down)
+    yaws = [np.degrees(np.arctan2((t @ down.T)[1, 0], (t @ down.T)[0, 0])) for t in turns]
+    np.testing.assert_allclose(yaws, [15, -15, 30, -30, 45, -45, 60, -60, 75, -75, 90, -90],
+                               atol=1e-9)  # fmt: skip
+    for t in turns:  # turned about z only: the fingers still point down
+        np.testing.assert_allclose(t[:, 2], down[:, 2], atol=1e-12)

@@ -319,6 +319,14 @@ def grasp_yaw_alternatives(points: np.ndarray, closing_dir, first: float, top: f
     return [float(y) for y in yaws[keep][order]]
 
 
+def region_place_turns(hold_rot, step_deg: int = 15, max_deg: int = 90) -> list[np.ndarray]:
+    """A region place's alternative TCP rotations: `hold_rot` [3, 3] turned about z by
+    +-step, +-2 step, ... up to `max_deg` (smallest first; further would wind the wrist up
+    for the next grasp's IK)."""
+    return [rot_z(np.radians(s * d)) @ np.asarray(hold_rot, float)
+            for d in range(step_deg, max_deg + 1, step_deg) for s in (1, -1)]  # fmt: skip
+
+
 def nut_pose(points: np.ndarray, ring: float, layer: float = 0.012):
     """(centre [3], handle direction [3] (unit, horizontal), handle point [3]) of a flat nut
     from its cloud [N, 3]. Only the top `layer` m is used (the top face; the side faces
@@ -783,8 +791,7 @@ class RobosuiteScene:
             if len(pts):
                 self.hold_rot = self._place_rot(self._held_nut(), pts)
         elif step.condition == "place":  # a held object over a region: any yaw will do
-            self._rot_alts = [rot_z(np.radians(s * d)) @ self.hold_rot
-                              for d in range(15, 91, 15) for s in (1, -1)]  # fmt: skip
+            self._rot_alts = region_place_turns(self.hold_rot)
         return self.hold_rot
 
     def stage_rot_alternatives(self, step) -> list[np.ndarray]:

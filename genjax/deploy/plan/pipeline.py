@@ -212,7 +212,8 @@ class ScriptedLocalPolicy:
     def __init__(self, max_delta: float = 0.03, close_steps: int = 3, lift: float = 0.08,
                  until_closed: int = 0, release_steps: int = 3,
                  align_xy: float = 0.0, latch: bool = False,
-                 close_at: float = 0.008, max_depth: float | None = None):  # fmt: skip
+                 close_at: float = 0.008, max_depth: float | None = None,
+                 close_above: float = 0.0):  # fmt: skip
         """`until_closed` > 0: keep closing after `close_steps` until the fingers stop moving
         (< 0.5 mm per step), at most `until_closed` steps (grippers that close slowly,
         e.g. robosuite's Panda: ~8 steps of 20 Hz from open to closed). `align_xy` > 0: the
@@ -221,11 +222,14 @@ class ScriptedLocalPolicy:
         object, which drags a visible-surface mean down); the place goal at the first step.
         `close_at`: distance (m) to the grasp goal at which the fingers start closing;
         `max_depth`: the TCP goes at most this far (m) below the object's top (the palm
-        stays above a tall object)."""
+        stays above a tall object). `close_above` > 0: the fingers start closing while the
+        hand is still descending, once it is that far (m) above the grasp goal (a gripper
+        that lags, e.g. robosuite's: its fingers barely move for the first ~3 steps); those
+        steps count toward `close_steps` / `until_closed`."""
         self.max_delta, self.close_steps, self.lift = max_delta, close_steps, lift
         self.until_closed, self.release_steps = until_closed, release_steps
         self.align_xy, self.latch, self.close_at = align_xy, latch, close_at
-        self.max_depth = max_depth
+        self.max_depth, self.close_above = max_depth, close_above
 
     def reset(self, condition: str) -> None:
         self.condition, self.phase, self.count = condition, "approach", 0
@@ -235,6 +239,19 @@ class ScriptedLocalPolicy:
         d = np.asarray(goal) - tcp
         n = np.linalg.norm(d)
         return d if n <= self.max_delta else d * self.max_delta / n
+
+    def _closed(self, obs: dict) -> bool:
+        """Counts one closing step; True once the fingers are done closing: `close_steps`
+        steps, and with `until_closed`, fingers that moved (> 2 mm) and then stopped
+        (< 0.5 mm in a step), or `until_closed` steps."""
+        self.count += 1
+        o, last = obs["opening"], self.last_opening
+        self.last_opening = o
+        self.open0 = o if self.count == 1 else self.open0
+        still = last is not None and last - o < 5e-4 and o < self.open0 - 0.002
+        return self.count >= self.close_steps and (
+            not self.until_closed or still or self.count >= self.until_closed
+        )
 
     def __call__(self, obs: dict) -> tuple[np.ndarray, float]:
         tcp = obs["tcp"]
@@ -253,17 +270,15 @@ class ScriptedLocalPolicy:
                     goal = np.array([goal[0], goal[1], tcp[2]])  # align above, then descend
                 else:
                     self.descending = True
-                return self._toward(tcp, goal), 0.04
-            if self.phase == "close":
-                self.count += 1
-                o, last = obs["opening"], self.last_opening
-                self.last_opening = o
-                still = last is not None and last - o < 5e-4
-                if self.count >= self.close_steps and (
-                    not self.until_closed or still or self.count >= self.until_closed
-                ):
+                early = self.descending and tcp[2] - goal[2] < self.close_above
+                if self.phase == "approach":
+                    if not early or not self._closed(obs):  # closing on the way down
+                        return self._toward(tcp, goal), 0.0 if early else 0.04
                     self.phase, self.lift_from = "lift", tcp.copy()
-                return np.zeros(3), 0.0
+            if self.phase == "close":
+                if not self._closed(obs):
+                    return np.zeros(3), 0.0
+                self.phase, self.lift_from = "lift", tcp.copy()
             return self._toward(tcp, self.lift_from + [0, 0, self.lift]), 0.0
         if self.condition == "place":
             tgt, obj = obs["target_pos"], obs["object_pos"]
@@ -306,16 +321,19 @@ class PSLPipeline:
                  task: str = "tabletop-pick-place", backend: str = "cached",
                  timeout: int = S.STAGE_TIMEOUT, seq_cfg: SequencerConfig | None = None,
                  neural_mp: str | None = None, noise: float = 0.0,
-                 retreat: int = 0, goal_rise: float = 0.0):  # fmt: skip
+                 retreat: int = 0, goal_rise: float = 0.0,
+                 retreat_more: int = 0):  # fmt: skip
         """Any scene with TabletopScene's interface plugs in (`robosuite_scene.RobosuiteScene`
         brings its own `segmenter`, `kinematics`, `down_rot`, `regions`). `noise`: std (m) of
         the zero-mean Gaussian added to each stage's estimated target position before
         sequencing (the thesis pose-noise ablation). `retreat` > 0: when a stage's start
-        state is in collision, up to that many 3 cm TCP rises (outside the stage's steps)
-        before one replanning. `goal_rise` > 0: when a stage's goal is in collision, one
+        state is in collision, that many 3 cm TCP rises at once (outside the stage's steps)
+        and a replanning; `retreat_more`: then, while the start is still in collision, up to
+        that many single 3 cm rises, each followed by a replanning. `goal_rise` > 0: when a stage's goal is in collision, one
         replanning with the TCP target that much (m) higher."""
         self.scene, self.timeout, self.noise = scene, timeout, float(noise)
         self.retreat, self.goal_rise = int(retreat), float(goal_rise)
+        self.retreat_more = int(retreat_more)
         self.policy = policy or ScriptedLocalPolicy()
         self.plan: ParsedPlan = plan_task(
             getattr(scene, "PLAN", task), tuple(scene.OBJECTS), backend=backend
@@ -397,32 +415,35 @@ class PSLPipeline:
             # ... and offer other rotations when that one's goal is blocked (a grasp's other
             # finger yaws between neighbours); the scene then holds the one planned to
             alts = sc.stage_rot_alternatives(step) if hasattr(sc, "stage_rot_alternatives") else ()
+            def reach_from(frames, hand, shift=shift):
+                return self.sequencer.reach(frames, sc.q, step.target, step.condition,
+                                            held=self.held, hand_pose=hand, target_noise=noise,
+                                            target_rot=rot, target_shift=shift,
+                                            target_rot_alternatives=alts)  # fmt: skip
+
             try:
-                reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
-                                             held=self.held, hand_pose=hand, target_noise=noise,
-                                             target_rot=rot, target_shift=shift,
-                                             target_rot_alternatives=alts)  # fmt: skip
-                if reach.status == "invalid start" and self.retreat:
-                    # start-state recovery: a held object or the fingers graze the cloud after
-                    # the last stage (e.g. a flat object just off the floor); rise and replan
+                reach = reach_from(frames, hand)
+                # start-state recovery: a held object or the fingers graze the cloud after
+                # the last stage (e.g. a flat object just off the floor, a can lifted beside
+                # a tall box); rise `retreat` x 3 cm and replan, then up to `retreat_more`
+                # further 3 cm rises, replanning after each
+                rises = [self.retreat] + [1] * self.retreat_more if self.retreat else []
+                for n in rises:
+                    if reach.status != "invalid start":
+                        break
+                    tcp0 = sc.tcp()
                     if hasattr(sc, "retreat"):  # a scene's own rise (e.g. a tracked joint move)
-                        sc.retreat(0.03 * self.retreat, self.sequencer)
+                        sc.retreat(0.03 * n, self.sequencer)
                     else:
-                        for _ in range(self.retreat):
+                        for _ in range(n):
                             sc.move_tcp(np.array([0.0, 0.0, 0.03]), sc.gripper, self.sequencer)
+                    if sc.tcp()[2] - tcp0[2] < 0.005:  # the arm cannot rise further
+                        break
                     frames, hand = sc.frames(), sc.hand_pose()
-                    reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
-                                                 held=self.held, hand_pose=hand,
-                                                 target_noise=noise, target_rot=rot,
-                                                 target_shift=shift,
-                                                 target_rot_alternatives=alts)  # fmt: skip
+                    reach = reach_from(frames, hand)
                 if reach.status == "invalid goal" and self.goal_rise > 0:
                     up = np.array([0.0, 0.0, self.goal_rise])
-                    reach = self.sequencer.reach(frames, sc.q, step.target, step.condition,
-                                                 held=self.held, hand_pose=hand,
-                                                 target_noise=noise, target_rot=rot,
-                                                 target_shift=up if shift is None else shift + up,
-                                                 target_rot_alternatives=alts)  # fmt: skip
+                    reach = reach_from(frames, hand, up if shift is None else shift + up)
             except LookupError:  # the stage's (or the held) object is out of every view
                 reports.append(StageReport(step.target, step.condition, "not visible", 0, False))
                 break

@@ -327,6 +327,18 @@ def region_place_turns(hold_rot, step_deg: int = 15, max_deg: int = 90) -> list[
             for d in range(step_deg, max_deg + 1, step_deg) for s in (1, -1)]  # fmt: skip
 
 
+def top_centre(points: np.ndarray, layer: float = 0.01) -> np.ndarray:
+    """xy centre [2] of an object's top `layer` m of points [N, 3]: the middle of their xy
+    bounding box. The cameras see an object's near sides and its top, so the mean of its
+    points leans toward them (~1 cm for robosuite's can from its three views); the top face
+    is seen whole from above while the arm is elsewhere, and its box centre is within ~2 mm
+    then (`grasp_centre_error` in the results). The descending hand hides the top face, so
+    this holds only for the stage-start frames."""
+    p = np.asarray(points, float)
+    top = p[p[:, 2] >= p[:, 2].max() - layer][:, :2]
+    return (top.min(0) + top.max(0)) / 2
+
+
 def nut_pose(points: np.ndarray, ring: float, layer: float = 0.012):
     """(centre [3], handle direction [3] (unit, horizontal), handle point [3]) of a flat nut
     from its cloud [N, 3]. Only the top `layer` m is used (the top face; the side faces
@@ -523,14 +535,15 @@ def scripted_policy(task: str | None = None):
     tasks get `NutPolicy` around it."""
     from genjax.deploy.plan.pipeline import ScriptedLocalPolicy
 
-    base = ScriptedLocalPolicy(max_delta=0.05, close_steps=4, until_closed=12, release_steps=5,
-                               align_xy=0.01, latch=True, close_at=0.015,
-                               max_depth=0.04)  # fmt: skip
-    if task is not None and TASKS[task].nuts:
-        return NutPolicy(base)
+    kw = dict(max_delta=0.05, close_steps=4, until_closed=12, release_steps=5, align_xy=0.01,
+              latch=True, close_at=0.015, max_depth=0.04)  # fmt: skip
+    if task is not None and TASKS[task].nuts:  # it closes on the way down itself
+        return NutPolicy(ScriptedLocalPolicy(**kw))
     if task is not None and TASKS[task].door:
         return DoorPolicy()
-    return base
+    # the fingers start closing 3 cm above the grasp goal: robosuite's barely move for ~3
+    # steps, and the 25-step stage cut lifts short otherwise (close ~11 of ~25 steps)
+    return ScriptedLocalPolicy(**kw, close_above=0.03)
 
 
 class NutPolicy:
@@ -732,6 +745,7 @@ class RobosuiteScene:
         self.wrist: dict | None = None
         self.wrist_s: list[float] = []  # seconds per wrist render round trip
         self._grasped: str | None = None  # target of the last grasp stage (a place's object)
+        self.grasp_xy: np.ndarray | None = None  # a plain grasp's stage-start `top_centre`
 
     # --------------------------------------------------------------- state
     def _set_state(self, hdr: dict) -> None:
@@ -763,7 +777,7 @@ class RobosuiteScene:
         nuts = self.spec.nuts
         self._rot_alts = []
         if step.condition == "grasp":
-            self._grasped = step.target
+            self._grasped, self.grasp_xy = step.target, None
         if self.spec.door and step.target == self.spec.door[0]:
             handle, panel = (P.object_cloud(frames, self.segmenter, lab, self.cloud)
                              for lab in self.spec.door)  # fmt: skip
@@ -782,6 +796,7 @@ class RobosuiteScene:
                 off = np.array([centre[0] - h[0], centre[1] - h[1], 0.0])
                 self.nut_grip[step.target] = (self.hold_rot.T @ off, self.hold_rot.T @ d)
             elif len(pts):
+                self.grasp_xy = top_centre(pts)  # the arm elsewhere: the top face in view
                 yaw = grasp_yaw(pts, self.down_rot[:, 1])
                 self.hold_rot = rot_z(yaw) @ self.down_rot
                 self._rot_alts = [rot_z(y) @ self.down_rot
@@ -885,6 +900,11 @@ class RobosuiteScene:
         grasp-time offset, its cloud centre, the peg's top-face centre and top (place)."""
         nuts = self.spec.nuts
         out = dict(obs)
+        door = self.spec.door and step.target == self.spec.door[0]
+        if step.condition == "grasp" and step.target not in nuts and not door and (
+            self.grasp_xy is not None
+        ):  # a plain grasp aims at the top face's centre as seen at the stage start
+            out["object_pos"] = np.array([*self.grasp_xy, obs["object_pos"][2]])
         if self.wrist is not None:  # learned skills: the raw wrist frame of the stage's object,
             # rendered when the policy asks (its scripted phases need none)
             label = self._grasped if step.condition == "place" else step.target
@@ -1078,7 +1098,8 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
             policy = L.LearnedLocalPolicy(loaded, L.student_kinematics(scene.kinematics))
             label = f"learned ({skills}: {', '.join(loaded)})"
         pipe = PSLPipeline(scene, policy, backend=backend, noise=noise,
-                           retreat=retreat, timeout=timeout, goal_rise=0.05)  # fmt: skip
+                           retreat=retreat, timeout=timeout, goal_rise=0.05,
+                           retreat_more=3)  # fmt: skip
         reports, logs, t0 = [], [], time.perf_counter()
         for i in range(episodes):
             scene.record, scene.video_frames = bool(video) and i == 0, []

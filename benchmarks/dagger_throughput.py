@@ -124,6 +124,9 @@ def main(argv=None) -> int:
     ts, buf, m = d.iterate(ts, buf)
     jax.block_until_ready(m)
     compile_s = time.perf_counter() - t
+    # an upper bound on one iteration (compile included) survives a cut-short timed repeat
+    res["dagger_first_iteration_incl_compile_s"] = round(compile_s, 1)
+    _write(args.json, res)
     best = float("inf")
     for _ in range(args.repeats):
         t = time.perf_counter()

@@ -156,6 +156,25 @@ def _write_json_atomic(path: str, obj: Any) -> None:
     os.replace(tmp, path)
 
 
+#: Per-invocation budgets and reporting: a resumed run may change these (and only these).
+RESUME_MAY_DIFFER = frozenset({"num_updates", "eval_every", "checkpoint_every",
+                               "updates_per_call", "max_seconds", "num_eval_episodes"})  # fmt: skip
+
+
+def check_resume(record: dict, old: dict, out: str) -> None:
+    """Raises ConfigError naming the first env/PPO field of `record` (this invocation's
+    config) that differs from `old` (the config.json of the run being resumed in `out`),
+    other than `RESUME_MAY_DIFFER`."""
+    from envs_mjx.core.config import ConfigError
+
+    for part in ("env", "ppo"):
+        for k, v in record[part].items():
+            if k in RESUME_MAY_DIFFER:
+                continue
+            if json.loads(json.dumps(v)) != old.get(part, {}).get(k, v):
+                raise ConfigError(f"{k}: differs from the run being resumed in {out}")
+
+
 def cmd_train(argv: list[str]) -> int:
     from envs_mjx.core.config import ConfigError
 
@@ -252,13 +271,7 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     }
     if args.resume and os.path.exists(cfg_path):
         with open(cfg_path) as f:
-            old = json.load(f)
-        for part in ("env", "ppo"):
-            for k, v in record[part].items():
-                if k in ("num_updates", "eval_every", "checkpoint_every", "updates_per_call"):
-                    continue
-                if json.loads(json.dumps(v)) != old.get(part, {}).get(k, v):
-                    raise ConfigError(f"{k}: differs from the run being resumed in {args.out}")
+            check_resume(record, json.load(f), args.out)
     _write_json_atomic(cfg_path, record)
 
     print(

@@ -213,7 +213,8 @@ class ScriptedLocalPolicy:
                  until_closed: int = 0, release_steps: int = 3,
                  align_xy: float = 0.0, latch: bool = False,
                  close_at: float = 0.008, max_depth: float | None = None,
-                 close_above: float = 0.0):  # fmt: skip
+                 close_above: float = 0.0, until_open: int = 0,
+                 freed: float = 0.008, open_within: float = 0.0):  # fmt: skip
         """`until_closed` > 0: keep closing after `close_steps` until the fingers stop moving
         (< 0.5 mm per step), at most `until_closed` steps (grippers that close slowly,
         e.g. robosuite's Panda: ~8 steps of 20 Hz from open to closed). `align_xy` > 0: the
@@ -225,11 +226,17 @@ class ScriptedLocalPolicy:
         stays above a tall object). `close_above` > 0: the fingers start closing while the
         hand is still descending, once it is that far (m) above the grasp goal (a gripper
         that lags, e.g. robosuite's: its fingers barely move for the first ~3 steps); those
-        steps count toward `close_steps` / `until_closed`."""
+        steps count toward `close_steps` / `until_closed`. `until_open` > 0: a release
+        rises only once each finger has opened `freed` m beyond its opening at the release
+        (at most `until_open` steps; robosuite's fingers pressed on an object start opening
+        ~7 steps after the command, and a hand rising earlier carries a flat object up).
+        `open_within` > 0: the fingers start opening once the held object is that close (m)
+        to its place goal, still on the way in."""
         self.max_delta, self.close_steps, self.lift = max_delta, close_steps, lift
         self.until_closed, self.release_steps = until_closed, release_steps
         self.align_xy, self.latch, self.close_at = align_xy, latch, close_at
         self.max_depth, self.close_above = max_depth, close_above
+        self.until_open, self.freed, self.open_within = until_open, freed, open_within
 
     def reset(self, condition: str) -> None:
         self.condition, self.phase, self.count = condition, "approach", 0
@@ -287,12 +294,16 @@ class ScriptedLocalPolicy:
                 self.goal = goal_obj if self.goal is None else self.goal
                 goal_obj = self.goal
             if self.phase == "approach":
-                if np.linalg.norm(goal_obj - obj) < (0.02 if self.latch else 0.01):
+                d = np.linalg.norm(goal_obj - obj)
+                if d < (0.02 if self.latch else 0.01):
                     self.phase = "release"
-                return self._toward(tcp, tcp + (goal_obj - obj)), 0.0
+                grip = 0.04 if d < self.open_within else 0.0  # opening on the way in
+                return self._toward(tcp, tcp + (goal_obj - obj)), grip
             self.count += 1
-            up = np.array([0, 0, 0.02])
-            return (np.zeros(3) if self.count < self.release_steps else up), 0.04
+            self.open0 = obs["opening"] if self.count == 1 else self.open0
+            freed = obs["opening"] - self.open0 >= self.freed or self.count >= self.until_open
+            stay = self.count < self.release_steps or (self.until_open and not freed)
+            return (np.zeros(3) if stay else np.array([0, 0, 0.02])), 0.04
         raise ValueError(f"condition: scripted policy has no {self.condition!r} behaviour")
 
 

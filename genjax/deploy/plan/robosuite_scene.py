@@ -543,7 +543,7 @@ def scripted_policy(task: str | None = None):
         return DoorPolicy()
     # the fingers start closing 3 cm above the grasp goal: robosuite's barely move for ~3
     # steps, and the 25-step stage cut lifts short otherwise (close ~11 of ~25 steps)
-    return ScriptedLocalPolicy(**kw, close_above=0.03)
+    return ScriptedLocalPolicy(**kw, close_above=0.03, until_open=12, open_within=0.05)
 
 
 class NutPolicy:

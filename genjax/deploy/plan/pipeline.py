@@ -332,7 +332,7 @@ class PSLPipeline:
                  task: str = "tabletop-pick-place", backend: str = "cached",
                  timeout: int = S.STAGE_TIMEOUT, seq_cfg: SequencerConfig | None = None,
                  neural_mp: str | None = None, noise: float = 0.0,
-                 retreat: int = 0, goal_rise: float = 0.0,
+                 retreat: int = 0, goal_rise: float | tuple[float, ...] = 0.0,
                  retreat_more: int = 0):  # fmt: skip
         """Any scene with TabletopScene's interface plugs in (`robosuite_scene.RobosuiteScene`
         brings its own `segmenter`, `kinematics`, `down_rot`, `regions`). `noise`: std (m) of
@@ -340,10 +340,13 @@ class PSLPipeline:
         sequencing (the thesis pose-noise ablation). `retreat` > 0: when a stage's start
         state is in collision, that many 3 cm TCP rises at once (outside the stage's steps)
         and a replanning; `retreat_more`: then, while the start is still in collision, up to
-        that many single 3 cm rises, each followed by a replanning. `goal_rise` > 0: when a stage's goal is in collision, one
-        replanning with the TCP target that much (m) higher."""
+        that many single 3 cm rises, each followed by a replanning. `goal_rise` > 0 (m, or
+        a tuple of them, lowest first): when a stage's goal is in collision, a replanning
+        with the TCP target that much higher (the next rise while still in collision)."""
         self.scene, self.timeout, self.noise = scene, timeout, float(noise)
-        self.retreat, self.goal_rise = int(retreat), float(goal_rise)
+        self.retreat = int(retreat)
+        rises = goal_rise if isinstance(goal_rise, (tuple, list)) else (goal_rise,)
+        self.goal_rise = tuple(float(r) for r in rises if r > 0)
         self.retreat_more = int(retreat_more)
         self.policy = policy or ScriptedLocalPolicy()
         self.plan: ParsedPlan = plan_task(
@@ -426,7 +429,8 @@ class PSLPipeline:
             # ... and offer other rotations when that one's goal is blocked (a grasp's other
             # finger yaws between neighbours); the scene then holds the one planned to
             alts = sc.stage_rot_alternatives(step) if hasattr(sc, "stage_rot_alternatives") else ()
-            def reach_from(frames, hand, shift=shift):
+
+            def reach_from(frames, hand, shift=shift, step=step, noise=noise, rot=rot, alts=alts):
                 return self.sequencer.reach(frames, sc.q, step.target, step.condition,
                                             held=self.held, hand_pose=hand, target_noise=noise,
                                             target_rot=rot, target_shift=shift,
@@ -452,8 +456,10 @@ class PSLPipeline:
                         break
                     frames, hand = sc.frames(), sc.hand_pose()
                     reach = reach_from(frames, hand)
-                if reach.status == "invalid goal" and self.goal_rise > 0:
-                    up = np.array([0.0, 0.0, self.goal_rise])
+                for rise in self.goal_rise:  # lowest first: each cm up costs local steps
+                    if reach.status != "invalid goal":
+                        break
+                    up = np.array([0.0, 0.0, rise])
                     reach = reach_from(frames, hand, up if shift is None else shift + up)
             except LookupError:  # the stage's (or the held) object is out of every view
                 reports.append(StageReport(step.target, step.condition, "not visible", 0, False))

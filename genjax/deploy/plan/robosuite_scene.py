@@ -901,9 +901,8 @@ class RobosuiteScene:
         nuts = self.spec.nuts
         out = dict(obs)
         door = self.spec.door and step.target == self.spec.door[0]
-        if step.condition == "grasp" and step.target not in nuts and not door and (
-            self.grasp_xy is not None
-        ):  # a plain grasp aims at the top face's centre as seen at the stage start
+        plain = step.condition == "grasp" and step.target not in nuts and not door
+        if plain and self.grasp_xy is not None:  # the top face's centre at the stage start
             out["object_pos"] = np.array([*self.grasp_xy, obs["object_pos"][2]])
         if self.wrist is not None:  # learned skills: the raw wrist frame of the stage's object,
             # rendered when the policy asks (its scripted phases need none)
@@ -1098,7 +1097,7 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
             policy = L.LearnedLocalPolicy(loaded, L.student_kinematics(scene.kinematics))
             label = f"learned ({skills}: {', '.join(loaded)})"
         pipe = PSLPipeline(scene, policy, backend=backend, noise=noise,
-                           retreat=retreat, timeout=timeout, goal_rise=0.05,
+                           retreat=retreat, timeout=timeout, goal_rise=(0.02, 0.05),
                            retreat_more=3)  # fmt: skip
         reports, logs, t0 = [], [], time.perf_counter()
         for i in range(episodes):

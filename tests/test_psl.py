@@ -251,3 +251,71 @@ def test_reach_falls_back_to_an_alternative_rotation():
     assert kept.path is not None
     np.testing.assert_allclose(kept.rot, down)
     np.testing.assert_allclose(kept.q_goal, r.q_goal, atol=1e-6)
+
+
+def _grasp_obs(tcp, opening, obj=(0.5, 0.0, 0.0)):
+    pts = np.array([[obj[0], obj[1], obj[2] + 0.02]])  # the object's top 2 cm over its centre
+    return {"tcp": np.asarray(tcp, float), "object_pos": np.asarray(obj, float),
+            "object_points": pts, "opening": opening}  # fmt: skip
+
+
+def test_scripted_grasp_closes_on_the_way_down_and_lifts_when_closed():
+    from genjax.deploy.plan.pipeline import ScriptedLocalPolicy
+
+    kw = dict(max_delta=0.05, close_steps=4, until_closed=12, close_at=0.015)
+    late, early = ScriptedLocalPolicy(**kw), ScriptedLocalPolicy(**kw, close_above=0.03)
+    for p in (late, early):
+        p.reset("grasp")
+    # goal: 1.2 cm under the centre; 2.2 cm above it the hand is still descending
+    d_late, g_late = late(_grasp_obs([0.5, 0.0, 0.01], 0.04))
+    d_early, g_early = early(_grasp_obs([0.5, 0.0, 0.01], 0.04))
+    assert g_late == 0.04 and g_early == 0.0  # only the early policy closes already
+    np.testing.assert_allclose(d_early, [0.0, 0.0, -0.022], atol=1e-9)  # ... still descending
+    # 4 cm above: open (close_above is 3 cm)
+    p = ScriptedLocalPolicy(**kw, close_above=0.03)
+    p.reset("grasp")
+    assert p(_grasp_obs([0.5, 0.0, 0.028], 0.04))[1] == 0.04
+    # closing steps: lag (fingers still), then 2 mm/step, then stopped at 2.5 cm -> the
+    # step the close ends already commands the lift (+z), not a zero move
+    early.reset("grasp")
+    tcp = [0.5, 0.0, -0.012]
+    out = [early(_grasp_obs(tcp, o)) for o in (0.04, 0.0399, 0.0393, 0.038, 0.036, 0.034,
+                                                0.0252, 0.025)]  # fmt: skip
+    assert [g for _, g in out] == [0.0] * 8
+    assert all(np.allclose(d, 0.0) for d, _ in out[:-1]) and out[-1][0][2] == pytest.approx(0.05)
+    assert early.phase == "lift"
+    # fingers still during the lag are not "closed": still before moving 2 mm keeps closing
+    p = ScriptedLocalPolicy(**kw)
+    p.reset("grasp")
+    p.phase = "close"
+    assert all(np.allclose(p(_grasp_obs(tcp, 0.04))[0], 0.0) for _ in range(6))
+    assert p.phase == "close"
+
+
+def test_scripted_place_opens_on_the_way_in_and_rises_once_freed():
+    from genjax.deploy.plan.pipeline import ScriptedLocalPolicy
+
+    p = ScriptedLocalPolicy(max_delta=0.05, release_steps=2, until_open=12, open_within=0.05)
+    p.reset("place")
+    tgt = {"target_pos": np.array([0.5, 0.2, 0.0]), "target_top": 0.0, "object_half": 0.02}
+
+    def obs(obj_z, opening):
+        return {"tcp": np.array([0.5, 0.2, obj_z + 0.01]), "object_pos": np.array([0.5, 0.2, obj_z]),
+                "opening": opening, **tgt}  # fmt: skip
+
+    # place goal: the object's centre at 0 + 0.02 + 0.01 = 3 cm
+    assert p(obs(0.09, 0.025))[1] == 0.0  # 6 cm out: still holding
+    d, g = p(obs(0.07, 0.025))
+    assert g == 0.04 and d[2] < 0  # 4 cm out: opening while lowering
+    assert p(obs(0.035, 0.025))[1] == 0.04 and p.phase == "release"  # 5 mm: released
+    # robosuite-like lag: the pressed fingers barely move for a while; no rise until they
+    # opened 8 mm beyond the release-time opening
+    moves = [p(obs(0.03, o))[0] for o in (0.025, 0.0251, 0.0253, 0.026, 0.029, 0.0331)]
+    assert all(np.allclose(m, 0.0) for m in moves[:-1])
+    np.testing.assert_allclose(moves[-1], [0.0, 0.0, 0.02])
+    # at most `until_open` steps when the fingers never open
+    q = ScriptedLocalPolicy(release_steps=2, until_open=4)
+    q.reset("place")
+    q.phase = "release"
+    ups = [q(obs(0.03, 0.025))[0][2] for _ in range(5)]
+    assert ups == [0.0, 0.0, 0.0, 0.02, 0.02]

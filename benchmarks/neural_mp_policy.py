@@ -175,7 +175,7 @@ def main() -> int:
     ap.add_argument(
         "--fps",
         default="jax",
-        choices=("jax", "pallas"),
+        choices=("jax", "pallas", "auto"),
         help="farthest point sampling implementation (PolicyConfig.fps_impl)",
     )
     ap.add_argument("--skip-train", action="store_true")

@@ -90,6 +90,9 @@ def test_encoder_with_pallas_fps_matches_the_jax_loop():
     np.testing.assert_allclose(np.asarray(ya), np.asarray(yb), rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="fps_impl"):
         farthest_point_sampling_batched(xyz, 4, impl="cuda")
+    # "auto" (the Neural MP default) is the jax loop off a GPU, and the same indices either way
+    np.testing.assert_array_equal(farthest_point_sampling_batched(xyz, 8, impl="auto"),
+                                  farthest_point_sampling_batched(xyz, 8, impl="jax"))  # fmt: skip
 
 
 def test_ball_query_golden_and_padding():

@@ -81,11 +81,15 @@ def farthest_point_sampling_batched(
     """`farthest_point_sampling` over a batch: points float32 [B, N, 3] -> int32 [B, S].
 
     impl "jax": the vmapped loop; "pallas": one Pallas kernel per batch element (Triton on a
-    GPU, the Pallas interpreter on other backends), identical indices."""
+    GPU, the Pallas interpreter on other backends), identical indices; "auto": "pallas" on a
+    GPU (Neural MP TTO 0.317 vs 0.424 s per plan on an H200,
+    `benchmarks/results/2026-12-13_neural_mp_tto_fps_h200.json`), else "jax"."""
+    if impl == "auto":
+        impl = "pallas" if jax.default_backend() == "gpu" else "jax"
     if impl == "jax":
         return jax.vmap(farthest_point_sampling, in_axes=(0, None))(points, num_samples)
     if impl != "pallas":
-        raise ValueError(f"fps_impl: must be 'jax' or 'pallas', got {impl!r}")
+        raise ValueError(f"fps_impl: must be 'jax', 'pallas' or 'auto', got {impl!r}")
     import functools
 
     from jax.experimental import pallas as pl

@@ -71,10 +71,10 @@ class PolicyConfig:
         choices=("float32", "bfloat16"),
     )
     fps_impl: str = field(
-        "jax",
-        doc="farthest point sampling: 'jax' (vmapped loop) or 'pallas' (one on-chip kernel per "
-        "cloud, Triton on GPUs; same indices)",
-        choices=("jax", "pallas"),
+        "auto",
+        doc="farthest point sampling: 'jax' (vmapped loop), 'pallas' (one on-chip kernel per "
+        "cloud, Triton on GPUs; same indices) or 'auto' (pallas on a GPU, else jax)",
+        choices=("jax", "pallas", "auto"),
     )
     delta_scale: float = field(
         0.1, doc="the GMM models delta_q / delta_scale (rad); 0.1 = the data's max step", low=1e-4

@@ -331,9 +331,10 @@ def top_centre(points: np.ndarray, layer: float = 0.01) -> np.ndarray:
     """xy centre [2] of an object's top `layer` m of points [N, 3]: the middle of their xy
     bounding box. The cameras see an object's near sides and its top, so the mean of its
     points leans toward them (~1 cm for robosuite's can from its three views); the top face
-    is seen whole from above while the arm is elsewhere, and its box centre is within ~2 mm
-    then (`grasp_centre_error` in the results). The descending hand hides the top face, so
-    this holds only for the stage-start frames."""
+    is seen whole from above while the arm is elsewhere, and its box centre is 1.3 mm rms
+    off then, against 11 mm for the mean (PickPlace resets; `grasp_centre_error` in
+    `benchmarks/results/2026-12-13_psl_robosuite_cpu.json`). The descending hand hides the
+    top face, so this holds only for the stage-start frames."""
     p = np.asarray(points, float)
     top = p[p[:, 2] >= p[:, 2].max() - layer][:, :2]
     return (top.min(0) + top.max(0)) / 2

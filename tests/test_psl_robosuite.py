@@ -518,3 +518,31 @@ def test_region_place_turns_stop_at_a_quarter_turn():
                                atol=1e-9)  # fmt: skip
     for t in turns:  # turned about z only: the fingers still point down
         np.testing.assert_allclose(t[:, 2], down[:, 2], atol=1e-12)
+
+
+def test_top_centre_is_the_top_face_box_centre_not_the_biased_mean():
+    # a cylinder (r 3 cm, 10 cm tall, centre at xy (0.5, 0.1)) seen as the cameras see it:
+    # its whole top face, but only the near (+x) half of its side, so the mean leans to +x
+    rng = np.random.default_rng(0)
+    a, rr = rng.uniform(0, 2 * np.pi, 400), 0.03 * np.sqrt(rng.uniform(0, 1, 400))
+    top = np.stack([0.5 + rr * np.cos(a), 0.1 + rr * np.sin(a), np.full(400, 0.1)], 1)
+    b = rng.uniform(-np.pi / 2, np.pi / 2, 800)
+    side = np.stack([0.5 + 0.03 * np.cos(b), 0.1 + 0.03 * np.sin(b), rng.uniform(0, 0.09, 800)], 1)
+    pts = np.concatenate([top, side])
+    assert pts[:, 0].mean() - 0.5 > 0.01  # the mean is > 1 cm off toward the cameras
+    np.testing.assert_allclose(R.top_centre(pts), [0.5, 0.1], atol=2e-3)
+
+
+def test_plain_grasp_aims_at_the_stage_start_top_centre():
+    # extend_obs: a plain grasp's object xy is the one `stage_rot` measured before the reach
+    # (the descending hand hides the top face later); z stays the live estimate
+    sc = object.__new__(R.RobosuiteScene)
+    sc.spec, sc.wrist, sc.grasp_xy = R.TASKS["PickPlaceCan"], None, np.array([0.61, -0.2])
+
+    class Step:
+        target, condition = "can", "grasp"
+
+    obs = {"object_pos": np.array([0.62, -0.19, 0.05]), "object_points": np.zeros((0, 3))}
+    np.testing.assert_allclose(sc.extend_obs(Step, obs, [])["object_pos"], [0.61, -0.2, 0.05])
+    sc.grasp_xy = None  # nothing measured: the live estimate
+    np.testing.assert_allclose(sc.extend_obs(Step, obs, [])["object_pos"], obs["object_pos"])

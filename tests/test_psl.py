@@ -319,3 +319,46 @@ def test_scripted_place_opens_on_the_way_in_and_rises_once_freed():
     q.phase = "release"
     ups = [q(obs(0.03, 0.025))[0][2] for _ in range(5)]
     assert ups == [0.0, 0.0, 0.0, 0.02, 0.02]
+
+
+def test_pipeline_rises_from_a_blocked_start_then_raises_a_blocked_goal(monkeypatch):
+    """An 'invalid start' reach makes the pipeline lift the TCP `retreat` x 3 cm and
+    replan, then up to `retreat_more` single 3 cm rises; an 'invalid goal' then replans with
+    each `goal_rise` in turn (lowest first); a stage whose every reach fails ends the
+    episode without a local-policy step."""
+    from genjax.deploy.plan import sequencing
+    from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
+
+    scene = TabletopScene()
+    pipe = PSLPipeline(scene, retreat=3, retreat_more=2, goal_rise=(0.02, 0.05))
+    statuses = iter(["invalid start"] * 3 + ["invalid goal"] * 3)
+    log = []  # ("reach", target_shift, TCP z) | ("rise", dpos)
+
+    def fake_reach(frames, q, label, condition, target_shift=None, **kw):
+        shift = None if target_shift is None else np.asarray(target_shift, float).copy()
+        log.append(("reach", shift, float(scene.tcp()[2])))
+        z = np.zeros(3)
+        return sequencing.Reach(label, condition, z, z, np.zeros(7), None, next(statuses))
+
+    move = scene.move_tcp
+
+    def logged_move(dpos, gripper, seq, *rest):
+        log.append(("rise", np.asarray(dpos, float).copy()))
+        move(dpos, gripper, seq, *rest)
+
+    monkeypatch.setattr(pipe.sequencer, "reach", fake_reach)
+    monkeypatch.setattr(scene, "move_tcp", logged_move)
+    report = pipe.run_episode(0)
+    kinds = [e[0] for e in log]
+    assert kinds == ["reach"] + ["rise"] * 3 + ["reach", "rise", "reach", "rise"] + ["reach"] * 3
+    for e in log:
+        if e[0] == "rise":
+            np.testing.assert_allclose(e[1], [0, 0, 0.03])  # each rise: 3 cm straight up
+    reaches = [e for e in log if e[0] == "reach"]
+    assert all(r[1] is None for r in reaches[:4])  # start rises keep the goal
+    assert reaches[3][2] - reaches[0][2] > 0.1  # and really lift the TCP (5 x 3 cm asked)
+    np.testing.assert_allclose(reaches[4][1], [0, 0, 0.02])  # then the goal 2 cm higher,
+    np.testing.assert_allclose(reaches[5][1], [0, 0, 0.05])  # then 5 cm
+    assert reaches[5][2] == pytest.approx(reaches[3][2])  # goal rises do not move the arm
+    assert not report.success and report.stages_completed == 0
+    assert report.stages[0].reach_status == "invalid goal" and report.stages[0].steps == 0

@@ -199,3 +199,29 @@ def test_grasp_check_results_are_cached_on_disk(pick_env, tmp_path, monkeypatch)
 
     monkeypatch.setattr(jax, "jit", no_compile)
     np.testing.assert_array_equal(pick_env._cached_grasp_check(pos, rot), first)
+
+
+def test_warp_backend_matches_mjx_jax(pick_env, rollout):
+    """`impl="warp"` (MuJoCo Warp; here on warp's CPU device) runs the same training stack
+    under jit+vmap (its contact buffers are shared across worlds, with no world axis) and
+    steps the same worlds as MJX `impl="jax"`: same keys, same actions, three steps."""
+    cfg = pick_env.config
+    env = envs_mjx.make("pick", grasp_check=False, num_clutter=cfg.num_clutter,
+                        num_obstacles=cfg.num_obstacles, obstacle_prob=cfg.obstacle_prob,
+                        grasp_candidates=cfg.grasp_candidates, impl="warp",
+                        naconmax=48 * B)  # fmt: skip
+    benv = envs_mjx.wrap_for_training(env)
+    s0, s1, step, a = rollout
+    w0 = jax.jit(benv.reset)(jax.random.split(jax.random.PRNGKey(0), B))
+    shared = [x.shape for x in jax.tree.leaves(w0.data) if x.ndim and x.shape[0] != B]
+    assert shared  # e.g. the contact buffer over all worlds, the contact count
+    wstep = jax.jit(benv.step)
+    w, j = w0, s0
+    np.testing.assert_allclose(w0.obs, s0.obs, atol=1e-5)
+    for _ in range(3):
+        w, j = wstep(w, a), step(j, a)
+    assert np.all(np.isfinite(w.obs)) and np.all(np.isfinite(w.reward))
+    assert float(jnp.abs(w.data.qpos - s0.data.qpos).max()) > 1e-3  # the worlds did move
+    np.testing.assert_allclose(w.data.qpos, j.data.qpos, atol=1e-4)
+    np.testing.assert_allclose(w.obs, j.obs, atol=1e-4)
+    np.testing.assert_allclose(w.reward, j.reward, atol=1e-4)

@@ -152,9 +152,13 @@ class Wrapper(Env):
 
 
 def tree_where(mask: jax.Array, x: Any, y: Any) -> Any:
-    """Per-world select: `x` where `mask` (bool [B]) else `y`, broadcasting over leaves."""
+    """Per-world select: `x` where `mask` (bool [B]) else `y`, broadcasting over leaves.
+    A leaf without the world axis (MuJoCo Warp keeps its contact buffers and counters
+    shared across worlds: leading dim != B) is per-step scratch and keeps `y`'s value."""
 
     def sel(a, b):
+        if a.ndim and mask.ndim and a.shape[0] != mask.shape[0]:
+            return b
         m = jnp.reshape(mask, mask.shape + (1,) * (a.ndim - mask.ndim))
         return jnp.where(m, a, b)
 

@@ -289,7 +289,8 @@ class ArticulatedSkillEnv(Env):
     def _make_data(self):
         if self._data0 is not None:
             return self._data0
-        return mjx.make_data(self.mjx_model, impl=self.config.impl, **self._data_kwargs)
+        # MJX's Warp data is allocated from the MjModel (host arrays, a jit constant)
+        return mjx.make_data(self.mj_model, impl=self.config.impl, **self._data_kwargs)
 
     def _tcp(self, data):
         q = data.qpos[self.kin.qpos_adr]

@@ -326,7 +326,8 @@ class PickEnv(Env):
     def _make_data(self):
         if self._data0 is not None:
             return self._data0
-        return mjx.make_data(self.mjx_model, impl=self.config.impl, **self._data_kwargs)
+        # MJX's Warp data is allocated from the MjModel (host arrays, a jit constant)
+        return mjx.make_data(self.mj_model, impl=self.config.impl, **self._data_kwargs)
 
     def _object_pose(self, qpos):
         a = self._obj_qadr

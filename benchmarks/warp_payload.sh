@@ -1,0 +1,18 @@
+# Here (not on the GPU machine): pack this venv's warp-lang + mujoco-warp (+ absl) for
+# `warp_gpu.sh` as two git-ignored carry folders, .wp1/ and .wp2/ (each under 64 MiB).
+# Usage: bash benchmarks/warp_payload.sh [SITE_PACKAGES]
+set -e
+SITE=${1:-$(python3 -c "import warp, os; print(os.path.dirname(os.path.dirname(warp.__file__)))")}
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+grep -qx '/.wp1/' .git/info/exclude 2>/dev/null || printf '/.wp1/\n/.wp2/\n' >> .git/info/exclude
+rm -rf .wp1 .wp2 && mkdir -p .wp1 .wp2
+(cd "$SITE" && tar --exclude='__pycache__' --exclude='warp/tests' --exclude='warp/examples' \
+  --exclude='mujoco_warp/test_data' --exclude='*_test.py' \
+  -cf - warp warp_lang-*.dist-info mujoco_warp mujoco_warp-*.dist-info absl absl_py-*.dist-info) \
+  | xz -T0 -6 > /tmp/wp_payload.tar.xz
+half=$(( ($(stat -c %s /tmp/wp_payload.tar.xz) + 1) / 2 ))
+split -b "$half" -d /tmp/wp_payload.tar.xz /tmp/wp_part_
+mv /tmp/wp_part_00 .wp1/ && mv /tmp/wp_part_01 .wp2/
+(cd /tmp && sha256sum wp_payload.tar.xz) > .wp2/payload.sha256
+ls -la "$ROOT"/.wp1 "$ROOT"/.wp2

@@ -16,6 +16,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
+from mujoco import mjx
 
 
 @struct.dataclass
@@ -152,9 +153,12 @@ class Wrapper(Env):
 
 
 def tree_where(mask: jax.Array, x: Any, y: Any) -> Any:
-    """Per-world select: `x` where `mask` (bool [B]) else `y`, broadcasting over leaves.
-    A leaf without the world axis (MuJoCo Warp keeps its contact buffers and counters
-    shared across worlds: leading dim != B) is per-step scratch and keeps `y`'s value."""
+    """Per-world select: `x` where `mask` else `y`, broadcasting over leaves. `mask` is bool
+    [B] over batched trees or a scalar inside `vmap` (one world). MuJoCo Warp keeps its
+    contact buffers and counters shared across worlds (no world axis): they are per-step
+    scratch and keep `y`'s value (batched: a leading dim != B; inside `vmap`: the fields
+    `mjx.Data.where` leaves alone, so no select broadcasts them into per-world copies)."""
+    mask = jnp.asarray(mask)
 
     def sel(a, b):
         if a.ndim and mask.ndim and a.shape[0] != mask.shape[0]:
@@ -162,4 +166,9 @@ def tree_where(mask: jax.Array, x: Any, y: Any) -> Any:
         m = jnp.reshape(mask, mask.shape + (1,) * (a.ndim - mask.ndim))
         return jnp.where(m, a, b)
 
-    return jax.tree.map(sel, x, y)
+    def node(a, b):
+        if isinstance(a, mjx.Data) and mask.ndim == 0:
+            return b.where(mask, a)
+        return jax.tree.map(sel, a, b)
+
+    return jax.tree.map(node, x, y, is_leaf=lambda n: isinstance(n, mjx.Data))

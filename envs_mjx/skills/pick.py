@@ -30,7 +30,7 @@ from mujoco import mjx
 
 from envs_mjx.core.cache import cache_root, model_fingerprint
 from envs_mjx.core.config import ConfigError, field, validate
-from envs_mjx.core.env import Env, State
+from envs_mjx.core.env import Env, State, tree_where
 from envs_mjx.registry import register
 from envs_mjx.robots.panda.controller import (
     ImpedanceGains,
@@ -496,11 +496,18 @@ class PickEnv(Env):
 
         check = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, None, None, 0))))
         ok = np.ones(len(pos), bool)
-        for s in range(0, len(pos), 256):  # bounded memory: 256 x trials worlds per call
-            sl = slice(s, s + 256)
-            r = check(jnp.asarray(pos[sl], jnp.float32), jnp.asarray(rot[sl], jnp.float32),
-                      jnp.asarray(oid_arg[sl]), jnp.asarray(keys[sl]))
-            ok[sl] = np.asarray(r).all(axis=1)
+        chunk = 256  # bounded memory: chunk x trials worlds per call
+        saved = self._data_kwargs
+        if cfg.impl == "warp":  # Warp's one contact buffer serves the whole chunk of worlds
+            self._data_kwargs = dict(saved, naconmax=48 * chunk * trials)
+        try:
+            for s in range(0, len(pos), chunk):
+                sl = slice(s, s + chunk)
+                r = check(jnp.asarray(pos[sl], jnp.float32), jnp.asarray(rot[sl], jnp.float32),
+                          jnp.asarray(oid_arg[sl]), jnp.asarray(keys[sl]))
+                ok[sl] = np.asarray(r).all(axis=1)
+        finally:
+            self._data_kwargs = saved
         os.makedirs(os.path.dirname(path), exist_ok=True)
         tmp = f"{path}.tmp{os.getpid()}.npy"
         np.save(tmp, ok)
@@ -547,7 +554,7 @@ class PickEnv(Env):
         state = at(grasp_rot)
         twin = at(grasp_rot * jnp.array([-1.0, -1.0, 1.0]))
         use_twin = twin.info["ik_error"] < state.info["ik_error"]
-        state = jax.tree_util.tree_map(lambda a, b: jnp.where(use_twin, b, a), state, twin)
+        state = tree_where(use_twin, twin, state)
         reached = state.info["ik_error"] < 0.01
         out = PickEnv.terminal_phase(self, state)  # the pick close+lift, also in subclasses
         return (out.metrics["success"] > 0) & reached

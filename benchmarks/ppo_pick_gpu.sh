@@ -8,15 +8,28 @@ RUN=/tmp/genjax_run
 # A carried host-side cache (grasp checks computed on CPU, `.gcache/`, git-ignored) skips the
 # GPU grasp check at startup; the key hashes the compiled model, so a stale one is not used.
 [ -d .gcache ] && export GENJAX_CACHE=$PWD/.gcache
+# Progress that outlives the machine: every 20 s the newest checkpoint (without env state:
+# a few MB) + config.json are tarred to $OUT/run.tar; carry that file back as .run/run.tar
+# (git-ignored) and a fresh machine resumes from it (fresh worlds, same learner state).
+if [ ! -d $RUN/checkpoints ] && [ -f .run/run.tar ]; then
+  mkdir -p $RUN && tar -xf .run/run.tar -C $RUN && echo "seeded $RUN from .run/run.tar"
+fi
 RESUME=""; [ -d $RUN/checkpoints ] && RESUME="--resume"
+snapshot() {
+  local n; n=$(ls $RUN/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
+  [ -n "$n" ] && tar -cf $OUT/run.tar.part -C $RUN config.json checkpoints/$n 2>/dev/null \
+    && mv $OUT/run.tar.part $OUT/run.tar
+}
 export JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 export PYTHONUNBUFFERED=1
-( while sleep 20; do cp $RUN/metrics.jsonl $RUN/config.json $OUT/ 2>/dev/null; done ) &
+( while sleep 20; do cp $RUN/metrics.jsonl $RUN/config.json $OUT/ 2>/dev/null; snapshot; done ) &
 START=$(date +%s)
 # Training stops itself EVAL_S before the call limit so the final evaluation + checkpoint run.
 EVAL_S=${EVAL_S:-240}
 timeout $SECS python3 -m genjax.cli train pick --preset full --num-envs $NE --updates $UPD \
-  --out $RUN $RESUME --ppo.max_seconds $(( SECS - EVAL_S )) "$@" 2>&1 | grep -v -i "warn" | tr '\r' '\n' | grep -v "it/s\]$" | tail -40
+  --out $RUN $RESUME --ppo.max_seconds $(( SECS - EVAL_S )) --ppo.checkpoint_env_state false "$@" 2>&1 | grep -v -i "warn" | tr '\r' '\n' | grep -v "it/s\]$" | tail -40
 echo "call wall $(( $(date +%s) - START )) s, resume='$RESUME'"
 cp $RUN/metrics.jsonl $RUN/config.json $RUN/eval.json $RUN/curve.png $OUT/ 2>/dev/null
+snapshot
+[ -d $RUN/export ] && tar -cf $OUT/export.tar -C $RUN export  # the trained policy (genjax.export)
 ls $RUN $RUN/checkpoints 2>/dev/null | head -20

@@ -97,3 +97,31 @@ def test_zero_size_leaves_round_trip(tmp_path):
     flat, _ = ckpt.restore(1)
     assert flat["['empty']"].shape == (0, 3)
     ckpt.close()
+
+
+def test_checkpoint_without_env_state_moves_to_another_run_dir(tmp_path):
+    """`checkpoint_env_state=False` (what `benchmarks/ppo_pick_gpu.sh` ships between
+    machines): the newest step directory alone, copied elsewhere, resumes the learner state
+    (parameters, optimiser, update count) with fresh worlds; it holds no env-state leaves."""
+    import shutil
+
+    config = small_config(num_updates=4, updates_per_call=2, checkpoint_every=2,
+                          checkpoint_env_state=False)  # fmt: skip
+
+    def kill_after_first_call(step, metrics):
+        if metrics["update"] >= 2:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        train(PointMass(), config, kill_after_first_call, checkpoint_dir=str(tmp_path / "a"))
+    ckpt = Checkpointer(tmp_path / "a")
+    assert ckpt.all_steps() == [2] and ckpt.metadata(2)["has_env_state"] is False
+    _, flat, _ = restore_latest(tmp_path / "a")
+    assert not any("data" in k for k in flat)  # no env state was written
+    shutil.copytree(tmp_path / "a" / "2", tmp_path / "b" / "2")  # the step dir alone moves
+    seen = []
+    resumed = train(PointMass(), config, lambda s, m: seen.append(m["update"]),
+                    checkpoint_dir=str(tmp_path / "b"), resume=True)  # fmt: skip
+    assert seen == [4] and int(resumed.state.update_step) == 4  # only the remaining call ran
+    assert Checkpointer(tmp_path / "b").all_steps() == [2, 4]
+    assert np.isfinite(resumed.metrics["loss/value"])

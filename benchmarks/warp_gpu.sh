@@ -22,14 +22,19 @@ if [ ! -f /tmp/site/.warp_ok ]; then
 fi
 NS_LIST=${1:-1024,4096,8192}
 python3 -c "import warp, mujoco_warp; print('warp', warp.__version__)" 2>&1 | tail -1
-# the grasp set does not change the step cost: skip the grasp check on both backends
-for N in ${NS_LIST//,/ }; do  # warp's contact buffer is sized to the batch: 48 per world
-  timeout ${WARP_S:-120} python3 -m genjax.cli bench env pick --num-envs $N --steps 100 \
-    --env.impl warp --env.naconmax $(( 48 * N )) --env.grasp_check false \
-    --json $OUT/genjax_pick_warp_$N.json 2>&1 | grep -v -i "^module\|warn" | tail -2
-done
-timeout ${JAX_S:-200} python3 -m genjax.cli bench env pick --num-envs ${JAX_NS:-1024} --steps 100 \
+# the grasp set does not change the step cost: skip the grasp check on both backends.
+# Order: warp at the first size, the jax baseline at JAX_NS, then warp at the other sizes
+# (so a call cut short still holds one same-call ratio).
+warp_bench() {  # warp's contact buffer is sized to the batch: 48 per world
+  timeout ${WARP_S:-120} python3 -m genjax.cli bench env pick --num-envs $1 --steps 100 \
+    --env.impl warp --env.naconmax $(( 48 * $1 )) --env.grasp_check false \
+    --json $OUT/genjax_pick_warp_$1.json 2>&1 | grep -v -i "^module\|warn\|increase" | tail -2
+}
+SIZES=(${NS_LIST//,/ })
+warp_bench ${SIZES[0]}
+timeout ${JAX_S:-200} python3 -m genjax.cli bench env pick --num-envs ${JAX_NS:-${SIZES[0]}} --steps 100 \
   --env.grasp_check false --json $OUT/genjax_pick_jax.json 2>&1 | grep -v -i "^module\|warn" | tail -3
+for N in "${SIZES[@]:1}"; do warp_bench $N; done
 if [ "${PG_S:-100}" -gt 0 ]; then  # PG_S=0 skips the Playground reference
   NS=${PG_NS:-$NS_LIST} timeout ${PG_S:-100} python3 benchmarks/playground_anchor.py warp 0 2>&1 \
     | grep -v -i "^module\|warn" | tail -4

@@ -8,9 +8,17 @@
 # carry `.wp1` on one call and `.wp2` (+ payload.sha256) on the next, on the same warm
 # machine. Each call copies its part to /tmp/wp; the call that finds both parts verifies,
 # unpacks into /tmp/site and runs. Build the parts here with `bash benchmarks/warp_payload.sh`.
+# A warp kernel cache from an earlier H100/H200 run (sm_90 cubins of MJX's mujoco_warp
+# kernels, `.wpcache/warp_kcache.tar.xz.*`, 12 MB) skips the cold NVRTC compile (> 140 s);
+# carry it with either part.
 source benchmarks/gpu_setup.sh
 mkdir -p /tmp/wp
 cp .wp1/* .wp2/* /tmp/wp/ 2>/dev/null
+cp .wpcache/* /tmp/wp/ 2>/dev/null
+if [ ! -d /root/.cache/warp ] && ls /tmp/wp/warp_kcache.tar.xz.* >/dev/null 2>&1; then
+  mkdir -p /root/.cache && cat /tmp/wp/warp_kcache.tar.xz.* | xz -dc | tar -xf - -C /root/.cache \
+    && echo "warp kernel cache: unpacked $(ls /root/.cache/warp/* | wc -l) modules"
+fi
 if [ ! -f /tmp/site/.warp_ok ]; then
   if [ ! -f /tmp/wp/wp_part_00 ] || [ ! -f /tmp/wp/wp_part_01 ]; then
     echo "warp payload: have $(ls /tmp/wp | tr '\n' ' '); carry the other part next"; exit 0

@@ -9,7 +9,7 @@ RUN=/tmp/genjax_run
 # GPU grasp check at startup; the key hashes the compiled model, so a stale one is not used.
 [ -d .gcache ] && export GENJAX_CACHE=$PWD/.gcache
 # Progress that outlives the machine: every 20 s the newest checkpoint (without env state:
-# a few MB) + config.json are tarred to $OUT/run.tar; carry that file back as .run/run.tar
+# a few MB) + config.json + metrics.jsonl are tarred to $OUT/run.tar; carry that file back as .run/run.tar
 # (git-ignored) and a fresh machine resumes from it (fresh worlds, same learner state).
 if [ ! -d $RUN/checkpoints ] && [ -f .run/run.tar ]; then
   mkdir -p $RUN && tar -xf .run/run.tar -C $RUN && echo "seeded $RUN from .run/run.tar"
@@ -17,7 +17,8 @@ fi
 RESUME=""; [ -d $RUN/checkpoints ] && RESUME="--resume"
 snapshot() {
   local n; n=$(ls $RUN/checkpoints 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
-  [ -n "$n" ] && tar -cf $OUT/run.tar.part -C $RUN config.json checkpoints/$n 2>/dev/null \
+  [ -n "$n" ] && tar -cf $OUT/run.tar.part -C $RUN config.json checkpoints/$n \
+    $(cd $RUN && ls metrics.jsonl 2>/dev/null) 2>/dev/null \
     && mv $OUT/run.tar.part $OUT/run.tar
 }
 export JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5

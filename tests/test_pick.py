@@ -225,3 +225,24 @@ def test_warp_backend_matches_mjx_jax(pick_env, rollout):
     np.testing.assert_allclose(w.data.qpos, j.data.qpos, atol=1e-4)
     np.testing.assert_allclose(w.obs, j.obs, atol=1e-4)
     np.testing.assert_allclose(w.reward, j.reward, atol=1e-4)
+
+
+def test_warp_grasp_check_agrees_with_mjx_jax(pick_env, tmp_path, monkeypatch):
+    """The grasp check under `impl="warp"`: its nested vmap (candidates x trials) merges the
+    twin rotations' `mjx.Data` inside `vmap` (Warp's world-shared buffers stay unbatched)
+    and sizes Warp's one contact buffer to the whole chunk of worlds, not to the training
+    batch (`naconmax` 8 here: far too small for 4 x 6 worlds). It keeps the grasps the
+    jax check keeps."""
+    monkeypatch.setenv("GENJAX_CACHE", str(tmp_path))
+    cfg = pick_env.config
+    env = envs_mjx.make("pick", grasp_check=False, num_clutter=cfg.num_clutter,
+                        num_obstacles=cfg.num_obstacles, obstacle_prob=cfg.obstacle_prob,
+                        grasp_candidates=cfg.grasp_candidates, impl="warp",
+                        naconmax=8)  # fmt: skip
+    pos = np.asarray(pick_env.grasps.pos[:4], np.float32)
+    rot = np.asarray(pick_env.grasps.rot[:4], np.float32)
+    ok_jax = pick_env._cached_grasp_check(pos, rot)
+    ok_warp = env._cached_grasp_check(pos, rot)
+    assert ok_jax.sum() >= 3  # the case discriminates: these grasps do lift on jax
+    assert (ok_warp == ok_jax).sum() >= 3, (ok_warp, ok_jax)
+    assert env._data_kwargs["naconmax"] == 8  # the training buffer is restored

@@ -46,7 +46,7 @@ def main(argv=None) -> int:
                     mean, pts = pipe.sequencer.estimate(frames, label)
                 except LookupError:
                     continue
-                top = pts[pts[:, 2] >= pts[:, 2].max() - 0.01]
+                top = R.top_layer(pts)
                 est = {"mean": mean[:2], "top_mean": top[:, :2].mean(0),
                        "top_bbox_centre": R.top_centre(pts)}  # fmt: skip
                 for k, v in est.items():

@@ -335,9 +335,14 @@ def top_centre(points: np.ndarray, layer: float = 0.01) -> np.ndarray:
     off then, against 11 mm for the mean (PickPlace resets; `grasp_centre_error` in
     `benchmarks/results/2026-12-13_psl_robosuite_cpu.json`). The descending hand hides the
     top face, so this holds only for the stage-start frames."""
-    p = np.asarray(points, float)
-    top = p[p[:, 2] >= p[:, 2].max() - layer][:, :2]
+    top = top_layer(points, layer)[:, :2]
     return (top.min(0) + top.max(0)) / 2
+
+
+def top_layer(points: np.ndarray, layer: float = 0.01) -> np.ndarray:
+    """The points [M, 3] of `points` [N, 3] within `layer` m of the highest one."""
+    p = np.asarray(points, float)
+    return p[p[:, 2] >= p[:, 2].max() - layer]
 
 
 def nut_pose(points: np.ndarray, ring: float, layer: float = 0.012):

@@ -2,6 +2,9 @@
 # Usage (device tool): bash benchmarks/ppo_pick_gpu.sh SECONDS [NUM_ENVS] [UPDATES] [extra genjax-train flags]
 # The run directory lives on the GPU machine (/tmp/genjax_run); a second call on the same warm
 # machine resumes it (--resume) with the XLA cache warm. Progress is copied to $OUT as it goes.
+# pick's full preset steps on MuJoCo Warp: install the carried warp payload first on the same
+# warm machine (`WARP_S=1 JAX_S=1 PG_S=0 bash benchmarks/warp_gpu.sh 1024`, see there), or pass
+# `--impl jax`.
 source benchmarks/gpu_setup.sh
 SECS=${1:-540}; NE=${2:-4096}; UPD=${3:-650}; shift 3 || true
 RUN=/tmp/genjax_run

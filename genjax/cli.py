@@ -176,6 +176,9 @@ def check_resume(record: dict, old: dict, out: str) -> None:
 
 
 def cmd_train(argv: list[str]) -> int:
+    # MuJoCo Warp (pick's full preset) allocates GPU memory beside JAX: JAX must not take 75%
+    # of it up front. Read when JAX creates its GPU client, i.e. after this line.
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     from envs_mjx.core.config import ConfigError
 
     argv, env_over, ppo_over = _split_field_flags(argv)
@@ -383,7 +386,9 @@ def cmd_bench(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="genjax bench", description="Throughput benchmarks.")
     p.add_argument("what", choices=("env",), help="what to benchmark")
     p.add_argument("name", help="registered env, e.g. pick")
-    p.add_argument("--num-envs", default="1024", help="parallel worlds; a comma list runs several sizes")
+    p.add_argument(
+        "--num-envs", default="1024", help="parallel worlds; a comma list runs several sizes"
+    )
     p.add_argument("--steps", type=int, default=100, help="env steps per timed scan")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats (best is reported)")
     p.add_argument("--json", default=None, help="write the result here (atomically)")
@@ -394,7 +399,10 @@ def cmd_bench(argv: list[str]) -> int:
     try:
         sizes = [int(v) for v in str(args.num_envs).split(",") if v.strip()]
     except ValueError:
-        print(f"genjax bench: error: num_envs: expected integers, got {args.num_envs!r}", file=sys.stderr)
+        print(
+            f"genjax bench: error: num_envs: expected integers, got {args.num_envs!r}",
+            file=sys.stderr,
+        )
         return 2
     t0 = time.perf_counter()
     try:

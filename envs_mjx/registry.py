@@ -36,7 +36,22 @@ def make(name: str, config: Any = None, **overrides: Any):
 
     cfg = default_config(name) if config is None else config
     cfg = apply_overrides(cfg, overrides)
+    if getattr(cfg, "impl", "jax") == "warp":
+        _require_warp()
     return _REGISTRY[name][0](cfg)
+
+
+def _require_warp() -> None:
+    """impl='warp' needs MuJoCo Warp importable: say so in one line naming the field."""
+    import importlib
+
+    try:
+        importlib.import_module("mujoco_warp")
+    except ImportError as e:
+        raise ConfigError(
+            f"impl: 'warp' needs the mujoco-warp and warp-lang packages ({e}); "
+            "install them or use impl='jax' (--impl jax)"
+        ) from None
 
 
 def _load_builtin() -> None:

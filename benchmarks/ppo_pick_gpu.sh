@@ -6,7 +6,7 @@
 # warm machine (`WARP_S=1 JAX_S=1 PG_S=0 bash benchmarks/warp_gpu.sh 1024`, see there), or pass
 # `--impl jax`.
 source benchmarks/gpu_setup.sh
-SECS=${1:-540}; NE=${2:-4096}; UPD=${3:-650}; shift 3 || true
+SECS=${1:-540}; NE=${2:-8192}; UPD=${3:-650}; shift 3 || true
 RUN=/tmp/genjax_run
 # A carried host-side cache (grasp checks computed on CPU, `.gcache/`, git-ignored) skips the
 # GPU grasp check at startup; the key hashes the compiled model, so a stale one is not used.

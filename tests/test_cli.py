@@ -33,7 +33,9 @@ def test_bad_values_fail_with_one_line_naming_the_field(capsys):
 def test_full_pick_preset_without_mujoco_warp_names_impl(capsys, monkeypatch, tmp_path):
     # pick's full preset steps on MuJoCo Warp; without it the run stops on one line naming impl
     monkeypatch.setitem(sys.modules, "mujoco_warp", None)  # import mujoco_warp -> ImportError
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_PREALLOCATE", raising=False)
     assert cli.main(["train", "pick", "--preset", "full", "--out", str(tmp_path / "r")]) == 2
+    assert os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "false"  # JAX leaves Warp GPU memory
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "impl: 'warp' needs the mujoco-warp" in err[0], err
     assert json.load(open(tmp_path / "r" / "config.json"))["env"]["impl"] == "warp"

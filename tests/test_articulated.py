@@ -150,3 +150,18 @@ def test_batched_worlds_have_their_own_geometry():
     np.testing.assert_allclose(local[:, 1], -side * (w / 2 - cfg.handle_edge_margin), atol=1e-5)
     np.testing.assert_allclose(local[:, [0, 2]], 0.0, atol=1e-5)
     assert len(np.unique(np.round(w, 5))) == 4
+
+
+@pytest.mark.parametrize("impl", ["jax", "warp"])
+def test_randomisation_writes_the_backends_aabb_layout(impl):
+    """MJX-jax keeps geom_aabb as [ngeom, 6] and MJX-warp as [ngeom, 2, 3] (centre, half
+    size): the per-world panel box must land in either layout (warp failed here before)."""
+    m, cfg = _model("drawer")
+    ids = articulated_ids(m)
+    model = mjx.put_model(m, impl=impl)
+    batched, _ = make_randomization_fn(m, cfg)(model, jax.random.split(jax.random.PRNGKey(5), 3))
+    aabb = np.asarray(batched.geom_aabb[:, ids.panel_geom]).reshape(3, 2, 3)
+    half = np.asarray(batched.geom_size[:, ids.panel_geom])
+    np.testing.assert_allclose(aabb[:, 0], 0.0)
+    np.testing.assert_allclose(aabb[:, 1], half)
+    assert batched.geom_aabb.shape[2:] == model.geom_aabb.shape[1:]

@@ -239,6 +239,20 @@ def test_checkpoint_resume_and_export(tmp_path, toy_run):
     assert np.abs(want).max() <= 1.0
 
 
+def test_max_seconds_stops_early_then_evaluates_and_checkpoints(tmp_path, toy_run):
+    d, _, _, _ = toy_run
+    # A budget of 1e-9 s is spent by the first iteration: the run stops there, evaluates and
+    # checkpoints as on its last iteration, instead of running all 40.
+    cfg = dataclasses.replace(TOY, max_seconds=1e-9, eval_every=0, checkpoint_every=0)
+    ck = str(tmp_path / "ck")
+    res = train(d.groups, cfg, checkpoint_dir=ck, dagger=d)
+    assert [h["iteration"] for h in res.history] == [1]
+    assert "eval/student_success" in res.metrics
+    from genjax.checkpoint import Checkpointer
+
+    assert Checkpointer(ck).latest_step() == 1
+
+
 # ----------------------------------------------------------------------------- pick (slow)
 
 

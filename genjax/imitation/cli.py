@@ -113,7 +113,7 @@ def _distill(args, env_over: dict, dag_over: dict) -> int:
         with open(cfg_path) as f:
             old = json.load(f)
         for k, v in record["dagger"].items():
-            if k in ("iterations", "eval_every", "checkpoint_every"):
+            if k in ("iterations", "eval_every", "checkpoint_every", "max_seconds"):
                 continue
             if json.loads(json.dumps(v)) != old.get("dagger", {}).get(k, v):
                 raise ConfigError(f"{k}: differs from the run being resumed in {args.out}")
@@ -141,7 +141,13 @@ def _distill(args, env_over: dict, dag_over: dict) -> int:
     finally:
         log.close()
     ev = {k: v for k, v in res.metrics.items() if k.startswith("eval/")}
-    summary = {"train_wall_s": round(time.time() - t0, 1), "env_steps": total, **ev}
+    done = res.history[-1]["iteration"] if res.history else 0
+    summary = {
+        "train_wall_s": round(time.time() - t0, 1),
+        "iterations": done,
+        "env_steps": done * d.n_collect * d.horizon,
+        **ev,
+    }
     _write_json_atomic(os.path.join(args.out, "eval.json"), summary)
     print(
         f"[genjax] student success={ev.get('eval/student_success', float('nan')):.3f} "

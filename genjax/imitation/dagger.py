@@ -77,6 +77,12 @@ class DaggerConfig:
     checkpoint_buffer: bool = field(
         False, doc="also checkpoint the replay buffer (GBs at full size)"
     )
+    max_seconds: float = field(
+        0.0,
+        doc="wall-clock budget: stop after the iteration that reaches this many seconds since "
+        "train() began (compile included), then evaluate and checkpoint (0 = no budget)",
+        low=0.0,
+    )
     seed: int = field(0, doc="PRNG seed", low=0)
     network: ResNetConfig = field(default_factory=ResNetConfig, doc="student network")
     augment: AugmentConfig = field(default_factory=AugmentConfig, doc="on-device augmentation")
@@ -457,7 +463,10 @@ def train(
         d = Dagger(groups, config)
     else:
         d = dagger
-        loop = ("iterations", "eval_every", "checkpoint_every", "checkpoint_buffer", "seed")
+        loop = (
+            "iterations", "eval_every", "checkpoint_every", "checkpoint_buffer", "seed",
+            "max_seconds",
+        )  # fmt: skip
         for f in dataclasses.fields(config):
             if f.name not in loop and getattr(config, f.name) != getattr(d.config, f.name):
                 raise ConfigError(
@@ -500,7 +509,8 @@ def train(
         metrics = {k: float(v) for k, v in jax.device_get(m).items()}
         metrics["time/wall_s"] = time.perf_counter() - t0
         metrics["time/env_steps_per_s"] = steps_per_it * (it + 1 - start) / metrics["time/wall_s"]
-        last = it + 1 == config.iterations
+        out_of_time = bool(config.max_seconds) and metrics["time/wall_s"] >= config.max_seconds
+        last = it + 1 == config.iterations or out_of_time
         if (config.eval_every and (it + 1) % config.eval_every == 0) or last:
             ev = d.evaluate(
                 ts.params, jax.random.fold_in(k_eval, 0)
@@ -513,6 +523,8 @@ def train(
             (config.checkpoint_every and (it + 1) % config.checkpoint_every == 0) or last
         ):
             save(it + 1)
+        if last:
+            break
     if ckpt is not None:
         ckpt.close()
     return DaggerResult(params=ts.params, metrics=metrics, history=history)

@@ -309,7 +309,10 @@ def make_randomization_fn(mj_model: mujoco.MjModel, cfg: ArticulatedConfig):
             "geom_size": model.geom_size.at[g].set(half),
             "geom_pos": model.geom_pos.at[g].set(gpos),
             "geom_rbound": model.geom_rbound.at[g].set(jnp.linalg.norm(half)),
-            "geom_aabb": model.geom_aabb.at[g].set(jnp.concatenate([jnp.zeros(3), half])),
+            # (centre, half-size): [6] per geom in MJX-jax, [2, 3] in MJX-warp
+            "geom_aabb": model.geom_aabb.at[g].set(
+                jnp.concatenate([jnp.zeros(3), half]).reshape(model.geom_aabb.shape[1:])
+            ),
             "jnt_axis": model.jnt_axis.at[j].set(axis),
             "jnt_range": model.jnt_range.at[j].set(p["range"]),
             "dof_damping": model.dof_damping.at[dof].set(p["damping"]),

@@ -1,0 +1,47 @@
+# GPU: PPO experts for several ManipGen skills at once on one GPU, one process each (full
+# preset unless a spec says otherwise), each under a wall-clock budget; a second call on the
+# same warm machine resumes the runs that have checkpoints (XLA cache warm).
+# Usage (device tool): bash benchmarks/skills_gpu.sh SECONDS "NAME=SKILL [flags];NAME=SKILL ..."
+#   e.g. bash benchmarks/skills_gpu.sh 540 "place_box=place;open_door_bar=open --env.handle_family bar"
+# STAGGER (s, default 60) delays the other runs' start after the first, so that one process
+# compiles the MuJoCo Warp kernels (cached on disk) before the others load them. Everything returns as
+# $OUT/skills.tar (each run's config.json, metrics.jsonl, eval.json, log tail), refreshed every
+# 20 s, and $OUT/exports.tar (each finished run's genjax.export folder).
+source benchmarks/gpu_setup.sh
+source benchmarks/warp_setup.sh
+export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
+SECS=${1:-540}; SPECS=${2:?"runs: NAME=SKILL [flags];..."}
+EVAL_S=${EVAL_S:-150}  # training stops this long before SECS for the final eval + export
+ROOT=/tmp/skills; mkdir -p $ROOT
+bundle() {
+  (cd $ROOT && tar -cf $OUT/skills.tar.part $(ls -d */config.json */metrics.jsonl */eval.json \
+    */log.txt 2>/dev/null) 2>/dev/null) && mv $OUT/skills.tar.part $OUT/skills.tar
+}
+( while sleep 20; do bundle; done ) &
+BUNDLER=$!
+START=$(date +%s); n=0; PIDS=()
+IFS=';' read -ra RUNS <<< "$SPECS"
+for spec in "${RUNS[@]}"; do
+  name=${spec%%=*}; rest=${spec#*=}; skill=${rest%% *}; flags=${rest#"$skill"}
+  run=$ROOT/$name; mkdir -p $run
+  resume=""; [ -d $run/checkpoints ] && resume="--resume"
+  [ $n = 1 ] && sleep ${STAGGER:-60}
+  left=$(( SECS - ($(date +%s) - START) ))
+  echo "start $name: genjax train $skill$flags $resume ($left s left)"
+  ( timeout $(( left - 10 )) python3 -m genjax.cli train $skill --preset full --out $run $resume \
+      --ppo.max_seconds $(( left - EVAL_S )) --ppo.checkpoint_env_state false $flags 2>&1 \
+      | grep -v -i "warn\|^Module \|it/s\]$" | tr '\r' '\n' > $run/log.txt ) &
+  PIDS+=($!); n=$(( n + 1 ))
+done
+wait "${PIDS[@]}"
+kill $BUNDLER 2>/dev/null
+bundle
+(cd $ROOT && tar -cf $OUT/exports.tar $(ls -d */export 2>/dev/null)) 2>/dev/null
+echo "call wall $(( $(date +%s) - START )) s"
+for spec in "${RUNS[@]}"; do
+  name=${spec%%=*}
+  echo "== $name"; tail -4 $ROOT/$name/log.txt
+  [ -f $ROOT/$name/eval.json ] && cat $ROOT/$name/eval.json | head -c 400 && echo
+done
+[ "${WARP_CACHE_OUT:-0}" = 1 ] && warp_cache_out

@@ -3,6 +3,8 @@
 # same warm machine resumes the runs that have checkpoints (XLA cache warm).
 # Usage (device tool): bash benchmarks/skills_gpu.sh SECONDS "NAME=SKILL [flags];NAME=SKILL ..."
 #   e.g. bash benchmarks/skills_gpu.sh 540 "place_box=place;open_door_bar=open --env.handle_family bar"
+# A spec `NAME=distill:SKILL --teachers DIR [flags]` runs multitask DAgger instead (`genjax
+# distill`; a teacher trained earlier in this folder is /tmp/skills/ITS_NAME).
 # STAGGER (s, default 60) delays the other runs' start after the first, so that one process
 # compiles the MuJoCo Warp kernels (cached on disk) before the others load them. Everything returns as
 # $OUT/skills.tar (each run's config.json, metrics.jsonl, eval.json, log tail), refreshed every
@@ -28,10 +30,14 @@ for spec in "${RUNS[@]}"; do
   resume=""; [ -d $run/checkpoints ] && resume="--resume"
   [ $n = 1 ] && sleep ${STAGGER:-60}
   left=$(( SECS - ($(date +%s) - START) ))
-  echo "start $name: genjax train $skill$flags $resume ($left s left)"
-  ( timeout $(( left - 10 )) python3 -m genjax.cli train $skill --preset full --out $run $resume \
-      --ppo.max_seconds $(( left - EVAL_S )) --ppo.checkpoint_env_state false $flags 2>&1 \
-      | grep -v -i "warn\|^Module \|it/s\]$" | tr '\r' '\n' > $run/log.txt ) &
+  if [ "${skill#distill:}" != "$skill" ]; then  # distill:SKILL: multitask DAgger (flags name --teachers)
+    cmd="distill ${skill#distill:} --dagger.max_seconds $(( left - EVAL_S ))"
+  else
+    cmd="train $skill --ppo.max_seconds $(( left - EVAL_S )) --ppo.checkpoint_env_state false"
+  fi
+  echo "start $name: genjax $cmd$flags $resume ($left s left)"
+  ( timeout $(( left - 10 )) python3 -m genjax.cli $cmd --preset full --out $run $resume $flags \
+      2>&1 | grep -v -i "warn\|^Module \|it/s\]$" | tr '\r' '\n' > $run/log.txt ) &
   PIDS+=($!); n=$(( n + 1 ))
 done
 wait "${PIDS[@]}"

@@ -158,7 +158,8 @@ def _write_json_atomic(path: str, obj: Any) -> None:
 
 #: Per-invocation budgets and reporting: a resumed run may change these (and only these).
 RESUME_MAY_DIFFER = frozenset({"num_updates", "eval_every", "checkpoint_every",
-                               "updates_per_call", "max_seconds", "num_eval_episodes"})  # fmt: skip
+                               "updates_per_call", "max_seconds", "num_eval_episodes",
+                               "keep_best"})  # fmt: skip
 
 
 def check_resume(record: dict, old: dict, out: str) -> None:
@@ -312,14 +313,32 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
         policy = result.make_policy(result.params, True)
         ev = evaluate(eval_env, policy, n_eval, jax.random.PRNGKey(10_000 + ppo_cfg.seed))
     ev = {k: float(np.asarray(v)) for k, v in ev.items()}
-    summary = {"train_wall_s": round(train_s, 1), "env_steps": total, **ev}
-    _write_json_atomic(os.path.join(args.out, "eval.json"), summary)
+    # steps actually run (a wall-clock budget can stop before the planned `total`)
+    done = log.records[-1]["env_steps"] if log.records else 0
+    summary = {"train_wall_s": round(train_s, 1), "env_steps": done, **ev}
     print(
         f"[genjax] final evaluation over {n_eval} held-out episodes: "
         f"success_rate={ev.get('eval/success_rate', float('nan')):.3f} "
         f"return={ev.get('eval/episode_reward', float('nan')):.2f} ({train_s:.0f} s training)",
         flush=True,
     )
+    summary["policy"] = "last"
+    if result.best_metrics is not None:  # keep_best: the exported policy is an earlier one
+        b = result.best_metrics
+        summary = {
+            "train_wall_s": summary["train_wall_s"],
+            "env_steps": done,
+            "policy": "best",
+            "policy_env_steps": b["env_steps"],
+            **{k: float(v) for k, v in b.items() if k.startswith("eval/")},
+            **{"last/" + k: v for k, v in ev.items()},
+        }
+        print(
+            f"[genjax] exporting the best evaluation's policy ({b['env_steps']:.0f} steps): "
+            f"success_rate={b.get('eval/success_rate', float('nan')):.3f}",
+            flush=True,
+        )
+    _write_json_atomic(os.path.join(args.out, "eval.json"), summary)
     if not args.no_export:
         _export(args.out, os.path.join(args.out, "export"), result=result, env=env)
     return 0

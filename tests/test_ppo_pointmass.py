@@ -131,6 +131,42 @@ def test_ppo_learns_pointmass():
     assert ev["eval/success_rate"] > 0.9 and ev["eval/num_episodes"] == 256
 
 
+class FarIsSuccess(PointMass):
+    """PointMass whose *reported* success is being far (> 0.9) from the goal, while the
+    reward still pays for approaching it: learning lowers the success rate, so the best
+    held-out evaluation is an early one."""
+
+    def policy_step(self, state: State, action: jax.Array) -> State:
+        s = super().policy_step(state, action)
+        far = (s.metrics["dist"] > 0.9).astype(jnp.float32)
+        return s.replace(metrics={**s.metrics, "success": far})
+
+
+def test_keep_best_returns_the_best_evaluations_policy():
+    from envs_mjx.core.wrappers import wrap_for_training
+    from genjax.rl.ppo import evaluate, train
+
+    history = []
+    env = FarIsSuccess()
+    config = small_config(num_envs=128, minibatch_size=512, num_updates=12, updates_per_call=1,
+                          eval_every=1, num_eval_episodes=256)  # fmt: skip
+    result = train(env, config, progress_fn=lambda s, m: history.append(m))
+    evals = [(m["eval/success_rate"], m["eval/episode_reward"], m["update"]) for m in history]
+    best = max(evals)
+    assert best[2] < 12 and result.best_metrics["update"] == best[2]
+    assert result.best_metrics["eval/success_rate"] == best[0] > history[-1]["eval/success_rate"]
+    # The returned policy is that earlier one, not the final state's.
+    ev_env = wrap_for_training(env, None)
+    key = jax.random.PRNGKey(3)
+    got = evaluate(ev_env, result.make_policy(result.params, True), 256, key)
+    last = evaluate(ev_env, result.make_policy((result.state.obs_stats,
+                                                result.state.params["policy"]), True), 256, key)  # fmt: skip
+    assert got["eval/success_rate"] > last["eval/success_rate"] + 0.05, (got, last)
+    # keep_best off: the last policy, no best metrics.
+    off = train(env, dataclasses.replace(config, keep_best=False))
+    assert off.best_metrics is None
+
+
 @pytest.mark.parametrize(
     "override, name",
     [

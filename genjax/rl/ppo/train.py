@@ -126,6 +126,11 @@ class PPOConfig:
         "off: resumed runs start fresh episodes)",
     )
     keep_checkpoints: int = field(3, doc="how many recent checkpoints to keep", low=1)
+    keep_best: bool = field(
+        True,
+        doc="return (and so export) the policy of the best held-out evaluation of this run "
+        "(success rate, then return), not the last one (the thesis' save-best)",
+    )
     max_seconds: float = field(
         0.0,
         doc="wall-clock budget: stop after the jitted call that reaches this many seconds "
@@ -190,8 +195,10 @@ class TrainResult(NamedTuple):
     """What `train` returns.
 
     `make_policy(params, deterministic)` -> `PolicyFn`; `params` = (obs_stats,
-    policy_variables) for it; `metrics` are the last logged metrics (plus `eval/*` of the
-    final evaluation); `networks` and `state` give everything else (export, fine-tuning).
+    policy_variables) for it: the best evaluation's with `keep_best`, else the last;
+    `metrics` are the last logged metrics (plus `eval/*` of the final evaluation);
+    `best_metrics` the logged metrics of the update whose policy `params` holds when that is
+    not the last (else None); `networks` and `state` (the last) give everything else.
     """
 
     make_policy: Callable[..., PolicyFn]
@@ -199,6 +206,7 @@ class TrainResult(NamedTuple):
     metrics: dict[str, float]
     networks: PPONetworks
     state: TrainState
+    best_metrics: dict[str, float] | None = None
 
 
 def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
@@ -563,6 +571,7 @@ def train(
     update = int(jax.device_get(ts.update_step))
     metrics: dict[str, float] = {}
     last_episode: dict[str, float] = {}
+    best: tuple[tuple[float, float], Any, dict] | None = None  # (score, host params, metrics)
 
     def save(update: int):
         meta = {
@@ -605,6 +614,9 @@ def train(
             metrics.update(
                 evaluator((ts.obs_stats, ts.params["policy"]), jax.random.fold_in(k_eval, update))
             )
+            score = (metrics.get("eval/success_rate", 0.0), metrics.get("eval/episode_reward", 0.0))
+            if config.keep_best and (best is None or score > best[0]):
+                best = (score, jax.device_get((ts.obs_stats, ts.params["policy"])), dict(metrics))
         if ckpt is not None and (
             last or update // config.checkpoint_every > prev // config.checkpoint_every
         ):
@@ -618,12 +630,17 @@ def train(
         if ckpt.latest_step() != update:
             save(update)
         ckpt.close()
+    params, best_metrics = (ts.obs_stats, ts.params["policy"]), None
+    if best is not None and best[2]["update"] != metrics.get("update"):
+        params = jax.tree.map(jnp.asarray, best[1])
+        best_metrics = best[2]
     return TrainResult(
         make_policy=networks.make_inference_fn,
-        params=(ts.obs_stats, ts.params["policy"]),
+        params=params,
         metrics=metrics,
         networks=networks,
         state=ts,
+        best_metrics=best_metrics,
     )
 
 

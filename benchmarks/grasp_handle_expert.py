@@ -1,0 +1,89 @@
+"""Is grasp_handle solvable as built? A scripted expert drives the TCP to the nearest kept
+pre-grasp (the reward's own key-point metric picks it): to a point `--back` m behind it along
+its approach axis for the first 50 steps, then onto it; the env's own terminal phase (close +
+3 cm pull) and success test follow. Per-world door/drawer randomisation as in training.
+
+Usage: python benchmarks/grasp_handle_expert.py [--impl warp|jax] [--worlds N] [--json OUT]
+(CPU: warp compiles this env in ~30 s, jax in minutes.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs_mjx
+from envs_mjx.core.wrappers import wrap_for_training
+from envs_mjx.robots.panda.kinematics import mat_to_axis_angle
+from envs_mjx.skills.pick import _GRIPPER_KEYPOINTS
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--impl", default="warp", choices=("warp", "jax"))
+    p.add_argument("--worlds", type=int, default=16)
+    p.add_argument("--back", type=float, default=0.05, help="stand-off behind the pre-grasp (m)")
+    p.add_argument("--kind", default="door", choices=("door", "drawer"))
+    p.add_argument("--json", default="")
+    a = p.parse_args()
+    kw = {"impl": a.impl, "grasp_candidates": 256, "num_grasps": 64, "asset.kind": a.kind}
+    if a.impl == "warp":  # the grasp check batches 6 trials per candidate
+        kw["naconmax"] = 48 * max(a.worlds, 256 * 6)
+    env = envs_mjx.make("grasp_handle", **kw)
+    cfg = env.config
+    benv = wrap_for_training(
+        env, env.episode_length, 1, env.randomization_fn(), num_worlds=a.worlds
+    )
+    kp = jnp.asarray(_GRIPPER_KEYPOINTS)
+
+    def expert(data, t):
+        pos, rot, _, _ = env._tcp(data)
+        gp, gr = env._grasps_world(*env._handle_pose(data))
+        ee = pos + kp @ rot.T
+        gk = gp[:, None, :] + jnp.einsum("gij,kj->gki", gr, kp)
+        i = jnp.argmin(jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1))
+        goal = jnp.where(t < 50, gp[i] - a.back * gr[i][:, 2], gp[i])
+        a_pos = jnp.clip((goal - pos) / cfg.pos_action_scale, -1, 1)
+        a_rot = jnp.clip(mat_to_axis_angle(gr[i] @ rot.T) / cfg.rot_action_scale, -1, 1)
+        return jnp.concatenate([a_pos, a_rot])
+
+    @jax.jit
+    def run(keys):
+        def body(s, t):
+            s = benv.step(s, jax.vmap(lambda d: expert(d, t))(s.data))
+            return s, (s.metrics["success"], s.metrics["reward/grasp_keypoint"])
+
+        return jax.lax.scan(body, benv.reset(keys), jnp.arange(cfg.episode_length))[1]
+
+    t0 = time.time()
+    succ, dist = jax.device_get(run(jax.random.split(jax.random.PRNGKey(1), a.worlds)))
+    res = {
+        "env": "grasp_handle",
+        "impl": a.impl,
+        "kind": a.kind,
+        "worlds": a.worlds,
+        "grasps_kept": len(env.grasps),
+        "success_rate": float(np.asarray(succ)[-1].mean()),
+        "keypoint_distance_m": {
+            "start": float(dist[0].mean()),
+            "step_60": float(dist[60].mean()),
+            "end": float(dist[-2].mean()),
+        },
+        "wall_s": round(time.time() - t0, 1),
+        "backend": jax.default_backend(),
+    }
+    print(json.dumps(res))
+    if a.json:
+        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
+        with open(a.json, "w") as f:
+            json.dump(res, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

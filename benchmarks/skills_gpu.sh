@@ -7,8 +7,9 @@
 # distill`; a teacher trained earlier in this folder is /tmp/skills/ITS_NAME).
 # STAGGER (s, default 60) delays the other runs' start after the first, so that one process
 # compiles the MuJoCo Warp kernels (cached on disk) before the others load them. Everything returns as
-# $OUT/skills.tar (each run's config.json, metrics.jsonl, eval.json, log tail), refreshed every
-# 20 s, and $OUT/exports.tar (each finished run's genjax.export folder).
+# $OUT/skills.tar (each run's config.json, metrics.jsonl, eval.json, log_tail.txt), refreshed every
+# 20 s, and $OUT/exports.tar (each finished run's genjax.export folder; a DAgger student's
+# export, ~220 MB at full size, is over $OUT's limits: fetch it in pieces in later calls).
 source benchmarks/gpu_setup.sh
 source benchmarks/warp_setup.sh
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
@@ -16,9 +17,10 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 SECS=${1:-540}; SPECS=${2:?"runs: NAME=SKILL [flags];..."}
 EVAL_S=${EVAL_S:-150}  # training stops this long before SECS for the final eval + export
 ROOT=/tmp/skills; mkdir -p $ROOT
-bundle() {
+bundle() {  # logs travel as their last 20 kB (a full one can pass $OUT's 16 MB per file)
+  for d in $ROOT/*/; do [ -f $d/log.txt ] && tail -c 20000 $d/log.txt > $d/log_tail.txt; done
   (cd $ROOT && tar -cf $OUT/skills.tar.part $(ls -d */config.json */metrics.jsonl */eval.json \
-    */log.txt 2>/dev/null) 2>/dev/null) && mv $OUT/skills.tar.part $OUT/skills.tar
+    */log_tail.txt 2>/dev/null) 2>/dev/null) && mv $OUT/skills.tar.part $OUT/skills.tar
 }
 ( while sleep 20; do bundle; done ) &
 BUNDLER=$!
@@ -37,13 +39,14 @@ for spec in "${RUNS[@]}"; do
   fi
   echo "start $name: genjax $cmd$flags $resume ($left s left)"
   ( timeout $(( left - 10 )) python3 -m genjax.cli $cmd --preset full --out $run $resume $flags \
-      2>&1 | grep -v -i "warn\|^Module \|it/s\]$" | tr '\r' '\n' > $run/log.txt ) &
+      2>&1 | grep -v -i "warn\|^Module \|it/s\]$\|overflow\|limit reached" | tr '\r' '\n' > $run/log.txt ) &
   PIDS+=($!); n=$(( n + 1 ))
 done
 wait "${PIDS[@]}"
 kill $BUNDLER 2>/dev/null
 bundle
-(cd $ROOT && tar -cf $OUT/exports.tar $(ls -d */export 2>/dev/null)) 2>/dev/null
+# PPO exports (policy.json, a few MB); DAgger students (~220 MB) stay in $ROOT/NAME/export
+(cd $ROOT && tar -cf $OUT/exports.tar $(ls -d */export/policy.json 2>/dev/null | xargs -r -n1 dirname)) 2>/dev/null
 echo "call wall $(( $(date +%s) - START )) s"
 for spec in "${RUNS[@]}"; do
   name=${spec%%=*}

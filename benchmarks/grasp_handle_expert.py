@@ -1,7 +1,8 @@
-"""Is grasp_handle solvable as built? A scripted expert drives the TCP to the nearest kept
+"""Is grasp_handle solvable as built, and what does its reward pay? A scripted expert drives the TCP to the nearest kept
 pre-grasp (the reward's own key-point metric picks it): to a point `--back` m behind it along
 its approach axis for the first 50 steps, then onto it; the env's own terminal phase (close +
 3 cm pull) and success test follow. Per-world door/drawer randomisation as in training.
+`--policy zero|random` gives the returns of standing still and of PPO's initial N(0, 1) policy.
 
 Usage: python benchmarks/grasp_handle_expert.py [--impl warp|jax] [--worlds N] [--json OUT]
 (CPU: warp compiles this env in ~30 s, jax in minutes.)
@@ -30,6 +31,12 @@ def main() -> None:
     p.add_argument("--worlds", type=int, default=16)
     p.add_argument("--back", type=float, default=0.05, help="stand-off behind the pre-grasp (m)")
     p.add_argument("--kind", default="door", choices=("door", "drawer"))
+    p.add_argument(
+        "--policy",
+        default="expert",
+        choices=("expert", "zero", "random"),
+        help="expert; zero actions; or N(0, 1) actions clipped to [-1, 1] (PPO's initial policy)",
+    )
     p.add_argument("--json", default="")
     a = p.parse_args()
     kw = {"impl": a.impl, "grasp_candidates": 256, "num_grasps": 64, "asset.kind": a.kind}
@@ -55,17 +62,27 @@ def main() -> None:
 
     @jax.jit
     def run(keys):
-        def body(s, t):
-            s = benv.step(s, jax.vmap(lambda d: expert(d, t))(s.data))
-            return s, (s.metrics["success"], s.metrics["reward/grasp_keypoint"])
+        def body(s, xs):
+            t, k = xs
+            if a.policy == "expert":
+                act = jax.vmap(lambda d: expert(d, t))(s.data)
+            elif a.policy == "zero":
+                act = jnp.zeros((a.worlds, 6))
+            else:
+                act = jnp.clip(jax.random.normal(k, (a.worlds, 6)), -1.0, 1.0)
+            s = benv.step(s, act)
+            return s, (s.metrics["success"], s.metrics["reward/grasp_keypoint"], s.reward)
 
-        return jax.lax.scan(body, benv.reset(keys), jnp.arange(cfg.episode_length))[1]
+        steps = jnp.arange(cfg.episode_length)
+        xs = (steps, jax.random.split(jax.random.PRNGKey(2), cfg.episode_length))
+        return jax.lax.scan(body, benv.reset(keys), xs)[1]
 
     t0 = time.time()
-    succ, dist = jax.device_get(run(jax.random.split(jax.random.PRNGKey(1), a.worlds)))
+    succ, dist, rew = jax.device_get(run(jax.random.split(jax.random.PRNGKey(1), a.worlds)))
     res = {
         "env": "grasp_handle",
         "impl": a.impl,
+        "policy": a.policy,
         "kind": a.kind,
         "worlds": a.worlds,
         "grasps_kept": len(env.grasps),
@@ -75,6 +92,7 @@ def main() -> None:
             "step_60": float(dist[60].mean()),
             "end": float(dist[-2].mean()),
         },
+        "episode_return": float(np.asarray(rew).sum(0).mean()),
         "wall_s": round(time.time() - t0, 1),
         "backend": jax.default_backend(),
     }

@@ -5,7 +5,8 @@
 # machine (`warp_setup.sh`; build them here with `bash benchmarks/warp_payload.sh`).
 source benchmarks/gpu_setup.sh
 source benchmarks/warp_setup.sh
-[ "$WARP_READY" = 1 ] || exit 0
+[ "$WARP_READY" = bad ] && exit 3
+[ "$WARP_READY" = 1 ] || exit 0  # the other part comes on the next call
 NS_LIST=${1:-1024,4096,8192}
 python3 -c "import warp, mujoco_warp; print('warp', warp.__version__)" 2>&1 | tail -1
 # the grasp set does not change the step cost: skip the grasp check on both backends.

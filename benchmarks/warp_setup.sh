@@ -3,7 +3,7 @@
 # travel as one xz tarball of the installed packages split in two (`warp_payload.sh` here):
 # `.wp1/` on one call, `.wp2/` (+ payload.sha256, + any extra *.whl that did not fit the
 # first call) on the next, same warm machine. Each call copies its part to /tmp/wp; the call
-# that finds both verifies, unpacks into /tmp/site and sets WARP_READY=1. A warp kernel cache
+# that finds both verifies, unpacks into /tmp/site and sets WARP_READY=1 (`bad`: checksum mismatch). A warp kernel cache
 # from an earlier run on the same chip (`.wpcache/warp_kcache.tar.xz.*`) skips the cold
 # NVRTC compile.
 mkdir -p /tmp/wp
@@ -25,7 +25,7 @@ elif [ -f /tmp/wp/wp_part_00 ] && [ -f /tmp/wp/wp_part_01 ]; then
     tar -xJf /tmp/wp/payload.tar.xz -C /tmp/site && touch /tmp/site/.warp_ok && WARP_READY=1
     rm -f /tmp/wp/payload.tar.xz /tmp/wp/wp_part_0*
   else
-    echo "warp payload: checksum mismatch"
+    echo "warp payload: checksum mismatch"; WARP_READY=bad
   fi
 else
   echo "warp payload: have $(ls /tmp/wp | tr '\n' ' '); carry the other part next"

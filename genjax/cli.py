@@ -315,24 +315,18 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     ev = {k: float(np.asarray(v)) for k, v in ev.items()}
     # steps actually run (a wall-clock budget can stop before the planned `total`)
     done = log.records[-1]["env_steps"] if log.records else 0
-    summary = {"train_wall_s": round(train_s, 1), "env_steps": done, **ev}
+    summary = {"train_wall_s": round(train_s, 1), "env_steps": done, "policy": "last", **ev}
     print(
         f"[genjax] final evaluation over {n_eval} held-out episodes: "
         f"success_rate={ev.get('eval/success_rate', float('nan')):.3f} "
         f"return={ev.get('eval/episode_reward', float('nan')):.2f} ({train_s:.0f} s training)",
         flush=True,
     )
-    summary["policy"] = "last"
     if result.best_metrics is not None:  # keep_best: the exported policy is an earlier one
         b = result.best_metrics
-        summary = {
-            "train_wall_s": summary["train_wall_s"],
-            "env_steps": done,
-            "policy": "best",
-            "policy_env_steps": b["env_steps"],
-            **{k: float(v) for k, v in b.items() if k.startswith("eval/")},
-            **{"last/" + k: v for k, v in ev.items()},
-        }
+        summary.update(policy="best", policy_env_steps=b["env_steps"])
+        summary.update({k: float(v) for k, v in b.items() if k.startswith("eval/")})
+        summary.update({"last/" + k: v for k, v in ev.items()})
         print(
             f"[genjax] exporting the best evaluation's policy ({b['env_steps']:.0f} steps): "
             f"success_rate={b.get('eval/success_rate', float('nan')):.3f}",

@@ -73,11 +73,17 @@ def test_train_resume_export_round_trip(tmp_path):
     assert [r["update"] for r in lines] == [1.0, 2.0]
     ev = json.load(open(os.path.join(run, "eval.json")))
     assert 0.0 <= ev["eval/success_rate"] <= 1.0
+    assert ev["policy"] == "last"  # one (final) evaluation: keep_best has nothing earlier
 
-    # Resume continues at update 3 (a killed run restarts from its newest checkpoint).
-    assert cli.main(["train", "pick", "--preset", "quick", "--out", run, "--updates", "3", "--resume", *TINY]) == 0
+    # Resume continues at update 3 (a killed run restarts from its newest checkpoint); a
+    # wall-clock budget already spent stops it after that update, of the 5 asked for.
+    assert cli.main(["train", "pick", "--preset", "quick", "--out", run, "--updates", "5", "--resume",
+                     *TINY, "--ppo.max_seconds", "0.001"]) == 0  # fmt: skip
     lines = [json.loads(x) for x in open(os.path.join(run, "metrics.jsonl"))]
     assert [r["update"] for r in lines] == [1.0, 2.0, 3.0]
+    ev = json.load(open(os.path.join(run, "eval.json")))
+    # the steps run (3 updates), not the 5 planned
+    assert ev["env_steps"] == lines[-1]["env_steps"] == 3 * lines[0]["env_steps"]
 
     # `genjax export` from the checkpoint equals the export written at the end of training.
     out = str(tmp_path / "exported")

@@ -247,6 +247,7 @@ def test_max_seconds_stops_early_then_evaluates_and_checkpoints(tmp_path, toy_ru
     ck = str(tmp_path / "ck")
     res = train(d.groups, cfg, checkpoint_dir=ck, dagger=d)
     assert [h["iteration"] for h in res.history] == [1]
+    assert res.metrics["env_steps"] == d.n_collect * d.horizon  # one iteration's, not 40
     assert "eval/student_success" in res.metrics
     from genjax.checkpoint import Checkpointer
 

@@ -141,11 +141,10 @@ def _distill(args, env_over: dict, dag_over: dict) -> int:
     finally:
         log.close()
     ev = {k: v for k, v in res.metrics.items() if k.startswith("eval/")}
-    done = res.history[-1]["iteration"] if res.history else 0
     summary = {
         "train_wall_s": round(time.time() - t0, 1),
-        "iterations": done,
-        "env_steps": done * d.n_collect * d.horizon,
+        "iterations": res.history[-1]["iteration"] if res.history else 0,
+        "env_steps": res.metrics.get("env_steps", 0.0),  # a max_seconds stop runs fewer
         **ev,
     }
     _write_json_atomic(os.path.join(args.out, "eval.json"), summary)

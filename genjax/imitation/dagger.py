@@ -507,6 +507,7 @@ def train(
     for it in range(start, config.iterations):
         ts, buf, m = d.iterate(ts, buf)
         metrics = {k: float(v) for k, v in jax.device_get(m).items()}
+        metrics["env_steps"] = float((it + 1) * steps_per_it)  # steps run, resumed ones included
         metrics["time/wall_s"] = time.perf_counter() - t0
         metrics["time/env_steps_per_s"] = steps_per_it * (it + 1 - start) / metrics["time/wall_s"]
         out_of_time = bool(config.max_seconds) and metrics["time/wall_s"] >= config.max_seconds

@@ -37,9 +37,11 @@ def main() -> None:
         choices=("expert", "zero", "random"),
         help="expert; zero actions; or N(0, 1) actions clipped to [-1, 1] (PPO's initial policy)",
     )
+    p.add_argument("--sampling", default="ball", choices=("ball", "shell"), help="init_sampling")
     p.add_argument("--json", default="")
     a = p.parse_args()
     kw = {"impl": a.impl, "grasp_candidates": 256, "num_grasps": 64, "asset.kind": a.kind}
+    kw["init_sampling"] = a.sampling
     if a.impl == "warp":  # the grasp check batches 6 trials per candidate
         kw["naconmax"] = 48 * max(a.worlds, 256 * 6)
     env = envs_mjx.make("grasp_handle", **kw)
@@ -84,6 +86,7 @@ def main() -> None:
         "impl": a.impl,
         "policy": a.policy,
         "kind": a.kind,
+        "init_sampling": a.sampling,
         "worlds": a.worlds,
         "grasps_kept": len(env.grasps),
         "success_rate": float(np.asarray(succ)[-1].mean()),

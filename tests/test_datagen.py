@@ -278,6 +278,38 @@ def test_ray_two_workers_give_the_same_dataset(reference, tmp_path):
     _assert_same(read_dataset(tmp_path, "problems"), probs)
 
 
+def test_process_workers_give_the_same_dataset(reference, tmp_path):
+    # The stdlib backend (machines without Ray, e.g. the GPU machine): two spawned worker
+    # processes compute the units out of order; the shards equal the in-process reference.
+    cfg, _, ds, probs = reference
+    generate(
+        dataclasses.replace(cfg, out=str(tmp_path), workers=2, backend="processes"),
+        progress=False,
+    )
+    _assert_same(read_dataset(tmp_path), ds)
+    _assert_same(read_dataset(tmp_path, "problems"), probs)
+
+
+def test_backend_auto_uses_processes_without_ray(monkeypatch, tmp_path):
+    import importlib.util
+
+    from envs_mjx.core.config import ConfigError
+    from genjax.datagen import neural_mp as nm
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "ray" else real(n, *a)
+    )
+    ex = nm._executor(DatagenConfig(workers=3, out=str(tmp_path)))
+    try:
+        assert isinstance(ex, nm._Processes) and ex.capacity() == 3 * ex.cfg.inflight_per_worker
+    finally:
+        ex.close()
+    assert isinstance(nm._executor(DatagenConfig(workers=0, out=str(tmp_path))), nm._InProcess)
+    with pytest.raises(ConfigError, match="^backend: "):
+        nm._executor(DatagenConfig(workers=1, backend="processes", ray_address="auto"))
+
+
 def test_problem_set_is_deterministic_held_out_and_loads(tmp_path, capsys):
     # `genjax datagen neural-mp-problems`: 3 problems of seed 7 (one unit of 4), the same
     # file twice, loadable by mp-eval's reader, names unique and per-unit; the training

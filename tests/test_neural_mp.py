@@ -210,6 +210,24 @@ def test_nll_drops_on_tiny_dataset(tiny):
     assert res.metrics["eval/nll"] < start_nll - 3.0  # held-out scenes improve too
 
 
+def test_max_seconds_stops_then_evaluates_and_checkpoints(tiny, tmp_path):
+    from genjax.checkpoint import Checkpointer
+
+    cfg, _ = tiny
+    src = ShardSource([_synthetic_shard(48, i, 64) for i in range(2)])
+    ckpt = str(tmp_path / "ckpt")
+    # A budget the first step (its compile included) already exceeds: one step, then the
+    # final record, held-out evaluation and checkpoint of a finished run.
+    res = train(_train_cfg(cfg, 1000, max_seconds=1e-6), src, checkpoint_dir=ckpt)
+    assert res.metrics["step"] == 1 and [h["step"] for h in res.history] == [1]
+    assert "eval/nll" in res.metrics
+    c = Checkpointer(ckpt)
+    try:
+        assert c.latest_step() == 1
+    finally:
+        c.close()
+
+
 @pytest.mark.slow
 def test_checkpoint_resume_continues(tiny, tmp_path):
     cfg, _ = tiny

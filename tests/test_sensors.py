@@ -90,6 +90,33 @@ def test_primitive_parity_with_mujoco(primitive_scene):
     assert (seg != ref_seg).mean() < 0.005
 
 
+def test_auto_target_is_the_object_else_the_handle():
+    # pick/place segment the free 'object'; grasp_handle/open/close models have none, and
+    # their target is the 'handle' body (ManipGen's handle mask).
+    def model(body):
+        spec = mujoco.MjSpec()
+        w = spec.worldbody
+        w.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1, 1, 0.1])
+        b = w.add_body(name=body, pos=[0, 0, 0.05])
+        b.add_joint(type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0])  # MJX needs a dof
+        b.add_geom(size=[0.02, 0.02, 0.02])
+        w.add_camera(name="cam", pos=[0.0, 0.0, 0.25], fovy=46.0)
+        return spec.compile()
+
+    cfg = CameraConfig(camera="cam", height=16, width=16)
+    assert cfg.target_body == "auto"
+    assert make_ray_scene(model("object"), cfg).config.target_body == "object"
+    scene = make_ray_scene(model("handle"), cfg)
+    assert scene.config.target_body == "handle"
+    m = model("handle")
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    _, seg = render(scene, _mjx_data(m, d))
+    assert 0.0 < float(np.asarray(seg).mean()) < 0.5  # the handle box is the target
+    with pytest.raises(ValueError, match="^target_body: 'auto' found none"):
+        make_ray_scene(model("door"), cfg)
+
+
 @pytest.fixture(scope="module")
 def pick_frames(pick_env):
     scene = make_ray_scene(pick_env.mj_model)

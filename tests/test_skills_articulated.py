@@ -118,6 +118,43 @@ def test_success_detector_golden(kind, hi):
     assert float(joint_target("close", jnp.deg2rad(20.0), 0.0, np.pi / 2, jnp.deg2rad(30.0))) == 0.0
 
 
+@pytest.mark.parametrize("sampling", ["ball", "shell"])
+def test_grasp_handle_start_distribution(sampling):
+    # ManipGen's sampler ('ball'): uniform in the half-ball of radius r in front of a random
+    # handle point, 2 cm out of the face, aimed at it, <= 15 deg rotation noise; 'shell':
+    # on the 0.08-0.13 m half-sphere around the grip centre.
+    from envs_mjx.skills.grasp_handle import GraspHandleConfig, start_offset
+
+    cfg = GraspHandleConfig(init_sampling=sampling)
+    rng = np.random.default_rng(0)
+    kps = jnp.asarray(rng.uniform(-0.05, 0.05, (16, 3)) * np.array([0.2, 1.0, 1.0]), jnp.float32)
+    centre = jnp.array([0.01, 0.0, 0.0])
+    keys = jax.random.split(jax.random.PRNGKey(0), (1000, 6))
+    off, aim, noise = jax.vmap(lambda k: start_offset(cfg, centre, kps, *k))(keys)
+    pos = np.asarray(off + centre)
+    if sampling == "shell":
+        r = np.linalg.norm(pos - np.asarray(centre), axis=1)
+        assert r.min() >= 0.08 - 1e-6 and r.max() <= 0.13 + 1e-6
+        assert noise is None and np.allclose(aim, centre)
+        return
+    # The aim point is one of the handle's points; the TCP sits in the half-ball before it.
+    aim = np.asarray(aim)
+    assert np.all(np.min(np.linalg.norm(aim[:, None] - np.asarray(kps)[None], axis=-1), 1) < 1e-6)
+    rel = pos - aim - np.array([cfg.init_face_offset, 0.0, 0.0])
+    r = np.linalg.norm(rel, axis=1)
+    assert r.max() <= cfg.init_radius + 1e-6 and np.all(rel[:, 0] >= -1e-7)
+    elev = np.arcsin(np.clip(rel[:, 0] / np.maximum(r, 1e-9), -1, 1))
+    assert elev.min() >= cfg.init_min_elevation - 1e-4
+    # Uniform in volume: P(r < R/2) = 1/8, P(r < 0.8 R) = 0.512 (1000 draws, ~4 sigma).
+    assert abs(np.mean(r < cfg.init_radius / 2) - 0.125) < 0.045
+    assert abs(np.mean(r < 0.8 * cfg.init_radius) - 0.512) < 0.065
+    # Rotation noise: proper rotations of angle <= init_rot_noise, spread over the range.
+    noise = np.asarray(noise)
+    assert np.allclose(noise @ noise.transpose(0, 2, 1), np.eye(3), atol=1e-5)
+    ang = np.arccos(np.clip((np.trace(noise, axis1=1, axis2=2) - 1) / 2, -1, 1))
+    assert ang.max() <= cfg.init_rot_noise + 1e-3 and ang.max() > 0.9 * cfg.init_rot_noise
+
+
 # ----------------------------------------------------------------------------- simulation
 # Same sizes as the quick CLI check in the report, so the disk caches are shared.
 _SMALL = dict(grasp_candidates=32, num_grasps=16, robot_source="gymnasium_robotics")
@@ -130,9 +167,7 @@ def grasp_env():
 
 @pytest.fixture(scope="module", params=["open", "close"])
 def art_env(request):
-    return envs_mjx.make(
-        request.param, start_candidates=32, num_start_states=16, **_SMALL
-    )
+    return envs_mjx.make(request.param, start_candidates=32, num_start_states=16, **_SMALL)
 
 
 def _check_batch(env, steps=2):

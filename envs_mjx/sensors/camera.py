@@ -54,7 +54,11 @@ class CameraConfig:
     far: float = field(
         0.30, doc="depth clamp (m); depth is reported as min(z, far) / far", low=1e-3
     )
-    target_body: str = field("object", doc="body whose geoms are segmented as the target")
+    target_body: str = field(
+        "auto",
+        doc="body whose geoms are segmented as the target ('auto': the model's 'object' body, "
+        "else its 'handle' body: the skill's target)",
+    )
     include_robot: bool = field(False, doc="also render the Panda's own collision geoms (fingers)")
 
 
@@ -134,12 +138,22 @@ def rendered_geoms(m: mujoco.MjModel, config: CameraConfig) -> np.ndarray:
     return np.asarray(keep, np.int64)
 
 
+#: `target_body='auto'` segments the first of these bodies the model has: the free object of
+#: pick/place, else the handle of grasp_handle/open/close.
+AUTO_TARGETS = ("object", "handle")
+
+
 def make_ray_scene(m: mujoco.MjModel, config: CameraConfig | None = None) -> RayScene:
     """Builds the static `RayScene` of camera `config.camera` on model `m` (host-side)."""
     config = validate(CameraConfig() if config is None else config)
     cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, config.camera)
     if cam_id < 0:
         raise ValueError(f"camera: no camera named {config.camera!r} in the model")
+    if config.target_body == "auto":
+        names = [n for n in AUTO_TARGETS if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) >= 0]
+        if not names:
+            raise ValueError(f"target_body: 'auto' found none of {list(AUTO_TARGETS)} in the model")
+        config = dataclasses.replace(config, target_body=names[0])
     target = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, config.target_body)
     if target < 0:
         raise ValueError(f"target_body: no body named {config.target_body!r} in the model")

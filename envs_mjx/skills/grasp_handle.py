@@ -7,8 +7,10 @@ Also home of `ArticulatedSkillEnv`, the scene and physics shared with `open`/`cl
     procedural handle (`envs_mjx.assets.articulated`) at distance U(0.65, 0.75) and bearing
     U(-pi/2, pi/2) facing the robot, joint at U(0, 0.9) of its range; per-world size,
     hinge side, damping and friction via `randomization_fn` (thesis table).
-  * start: TCP on the vertical half-sphere of radius 0.08 m (+0.05) in front of the handle
-    (away from the face), pointing at it, fingers open.
+  * start: ManipGen's sampler - TCP uniform in the vertical half-ball of radius 0.08 m in
+    front of a random handle point (+2 cm out of the face), pointing at it, +-15 deg rotation
+    noise, fingers open (`init_sampling='shell'`: on the 0.08-0.13 m half-sphere shell
+    around the grip centre instead).
   * action: delta pose * (0.05 m, 0.05 rad) into the task-space impedance controller, 1/60 s,
     2 substeps, 120 steps with the gripper open; then the scripted phase closes the gripper
     (40 steps) and pulls 3 cm along the handle's outward axis (40 steps).
@@ -151,8 +153,26 @@ class ArticulatedSkillConfig:
 class GraspHandleConfig(ArticulatedSkillConfig):
     """The grasp_handle skill."""
 
+    init_sampling: str = field(
+        "ball",
+        doc="start TCP position: 'ball' (ManipGen's sampler: uniform in the half-ball of "
+        "init_radius around a random handle key-point, init_face_offset out of the face, aimed "
+        "at that point, init_rot_noise) or 'shell' (on the half-sphere of radius init_radius + "
+        "U(0, init_tolerance) around the grip centre, aimed at it)",
+        choices=("ball", "shell"),
+    )
     init_radius: float = field(0.08, doc="start half-sphere radius around the handle (m)", low=0.0)
-    init_tolerance: float = field(0.05, doc="extra radial tolerance of the start pose (m)", low=0.0)
+    init_tolerance: float = field(
+        0.05, doc="'shell': extra radial tolerance of the start pose (m)", low=0.0
+    )
+    init_face_offset: float = field(
+        0.02, doc="'ball': start offset out of the face (handle +x, m)", low=0.0
+    )
+    init_rot_noise: float = field(
+        0.2618,
+        doc="'ball': start rotation noise, angle ~ U(-this, this) about a random axis (rad)",
+        low=0.0,
+    )
     init_min_elevation: float = field(
         0.6, doc="lowest start elevation above the face plane (rad)", low=0.0, high=1.5708
     )
@@ -187,6 +207,36 @@ def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w) -> jax.Ar
 def _direction_factor(neg_gx, temp, threshold) -> jax.Array:
     """exp(temp * min(-g_x - threshold, 0)): 1 once the gripper points into the face."""
     return jnp.exp(temp * jnp.minimum(neg_gx - threshold, 0.0))
+
+
+def _axis_angle_mat(axis: jax.Array, angle: jax.Array) -> jax.Array:
+    """Rotation matrix of `angle` (rad) about the unit `axis` [3] (Rodrigues)."""
+    k = jnp.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return jnp.eye(3) + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * (k @ k)
+
+
+def start_offset(cfg, grip_centre, keypoints, k_el, k_az, k_rad, k_kp, k_axis, k_angle):
+    """Start TCP offset from the grip centre, aim point (both handle frame, m; +x out of the
+    face) and world rotation noise [3, 3] of the grasp_handle start distribution.
+
+    'ball' is ManipGen's sampler (`FrankaGraspHandlePoseSampler`, rotation mode 2): a random
+    point p of the handle, TCP at p + u * r + init_face_offset * x with u on the half-sphere
+    facing out (elevation >= init_min_elevation) and r = init_radius * U^(1/3) (uniform in the
+    half-ball), aimed at p, then rotated by U(-init_rot_noise, init_rot_noise) about a random
+    axis. 'shell': the grip centre + u * (init_radius + U(0, init_tolerance)), aimed at it."""
+    el = jax.random.uniform(k_el, (), minval=cfg.init_min_elevation, maxval=jnp.pi / 2)
+    az = jax.random.uniform(k_az, (), minval=-jnp.pi, maxval=jnp.pi)
+    u = jnp.stack([jnp.sin(el), jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az)])
+    if cfg.init_sampling == "shell":
+        rad = cfg.init_radius + jax.random.uniform(k_rad, (), maxval=cfg.init_tolerance)
+        return u * rad, grip_centre, None
+    rad = cfg.init_radius * jax.random.uniform(k_rad, ()) ** (1.0 / 3.0)
+    point = keypoints[jax.random.randint(k_kp, (), 0, keypoints.shape[0])]
+    pos = point + u * rad + jnp.array([cfg.init_face_offset, 0.0, 0.0])
+    axis = jax.random.normal(k_axis, (3,))
+    axis = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-9)
+    angle = jax.random.uniform(k_angle, (), minval=-cfg.init_rot_noise, maxval=cfg.init_rot_noise)
+    return pos - grip_centre, point, _axis_angle_mat(axis, angle)
 
 
 def _hash_file(tag: str, parts) -> str:
@@ -504,25 +554,29 @@ class GraspHandleEnv(ArticulatedSkillEnv):
 
     def reset(self, key: jax.Array) -> State:
         cfg = self.config
-        k = jax.random.split(key, 7)
+        k = jax.random.split(key, 10)
         root_pos, root_quat = self.sample_start_placement(k[1])
         lo, hi = self._joint_range()[0], self._joint_range()[1]
         q0 = lo + (hi - lo) * jax.random.uniform(k[2], (), maxval=cfg.init_joint_ratio)
-        # Vertical half-sphere in front of the handle (handle frame: +x out of the face).
-        el = jax.random.uniform(k[3], (), minval=cfg.init_min_elevation, maxval=jnp.pi / 2)
-        az = jax.random.uniform(k[4], (), minval=-jnp.pi, maxval=jnp.pi)
-        rad = cfg.init_radius + jax.random.uniform(k[5], (), maxval=cfg.init_tolerance)
-        u = jnp.stack([jnp.sin(el), jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az)])
+        offset_h, aim_h, noise = start_offset(
+            cfg, self._grip_centre, self._keypoints, k[3], k[4], k[5], k[7], k[8], k[9]
+        )
         roll = jax.random.uniform(k[6], (), minval=-jnp.pi, maxval=jnp.pi)
-        return self.compose(k[0], root_pos, root_quat, q0, u * rad, roll)
+        return self.compose(k[0], root_pos, root_quat, q0, offset_h, roll, aim_h, noise)
 
-    def compose(self, rng, root_pos, root_quat, q0, offset_h, roll) -> State:
+    def compose(
+        self, rng, root_pos, root_quat, q0, offset_h, roll, aim_h=None, rot_noise=None
+    ) -> State:
         """Initial state: asset root pose (world), joint `q0`, TCP at handle grip centre +
-        `offset_h` ([3], handle frame, m) pointing at the grip centre with `roll` (rad)."""
+        `offset_h` ([3], handle frame, m) pointing at `aim_h` (handle frame; default the grip
+        centre) with `roll` (rad), then rotated by `rot_noise` ([3, 3], world; default none)."""
         data, (hp, hr) = self._placed(root_pos, root_quat, q0)
         centre = hp + hr @ self._grip_centre
         tcp_pos = centre + hr @ offset_h
-        tcp_rot = _look_at(centre - tcp_pos, roll)
+        aim = centre if aim_h is None else hp + hr @ aim_h
+        tcp_rot = _look_at(aim - tcp_pos, roll)
+        if rot_noise is not None:
+            tcp_rot = rot_noise @ tcp_rot
         data, ik_err = self._arm_at(data, tcp_pos, tcp_rot, jnp.full((2,), FINGER_MAX))
         tcp = self._tcp(data)
         q = self._joint(data)

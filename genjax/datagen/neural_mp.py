@@ -26,7 +26,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from envs_mjx.core.config import field, to_dict, validate
+from envs_mjx.core.config import ConfigError, field, to_dict, validate
 from genjax.datagen.shards import ShardWriter
 from genjax.planning.expert import PLANNERS
 
@@ -44,8 +44,12 @@ class DatagenConfig:
         "data/neural_mp",
         doc="dataset directory (manifest.json + shard_*.h5); an existing one is resumed",
     )
-    workers: int = field(
-        2, low=0, doc="Ray worker processes (0: run units in this process, no Ray)"
+    workers: int = field(2, low=0, doc="worker processes (0: run units in this process, no Ray)")
+    backend: str = field(
+        "auto",
+        choices=("auto", "ray", "processes"),
+        doc="workers > 0: 'ray' (local Ray workers or ray_address), 'processes' (stdlib "
+        "spawned processes, one machine, no Ray) or 'auto' (Ray when installed)",
     )
     seed: int = field(0, low=0, doc="dataset seed: unit i uses a seed derived from (seed, i)")
     ray_address: str | None = field(
@@ -99,6 +103,7 @@ class DatagenConfig:
             "num_trajectories",
             "out",
             "workers",
+            "backend",
             "ray_address",
             "max_units",
             "inflight_per_worker",
@@ -436,6 +441,72 @@ class _InProcess:
         pass
 
 
+def _init_process_worker(env: dict[str, str]) -> None:
+    os.environ.update(env)  # before this process first touches a JAX backend
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")
+
+
+class _Processes:
+    """Spawned worker processes of the standard library (one machine, no Ray): the
+    fallback where Ray is not installed. Units run as `run_unit` does under Ray."""
+
+    def __init__(self, cfg: DatagenConfig):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.cfg = cfg
+        self.pool = ProcessPoolExecutor(
+            cfg.workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=_init_process_worker,
+            initargs=(_worker_env(),),
+        )
+        self.pending: list = []
+        self.slots = cfg.workers * cfg.inflight_per_worker
+
+    def capacity(self) -> int:
+        return self.slots
+
+    def pending_count(self) -> int:
+        return len(self.pending)
+
+    def submit(self, unit: int) -> None:
+        self.pending.append(self.pool.submit(run_unit, self.cfg, unit))
+
+    def next_done(self) -> dict:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        done: set = set()
+        while not done:  # short waits keep Ctrl-C / SIGTERM responsive
+            done, _ = wait(self.pending, timeout=1.0, return_when=FIRST_COMPLETED)
+        f = next(f for f in self.pending if f in done)
+        self.pending.remove(f)
+        return f.result()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _executor(cfg: DatagenConfig):
+    """In-process for workers=0 (no Ray address); else Ray or spawned processes."""
+    if cfg.workers == 0 and not cfg.ray_address:
+        return _InProcess(cfg)
+    backend = cfg.backend
+    if backend == "auto":
+        import importlib.util
+
+        backend = "ray" if cfg.ray_address or importlib.util.find_spec("ray") else "processes"
+    if backend == "processes":
+        if cfg.ray_address:
+            raise ConfigError("backend: 'processes' cannot use ray_address")
+        if cfg.workers < 1:
+            raise ConfigError("workers: backend 'processes' needs workers >= 1")
+        return _Processes(cfg)
+    return _Ray(cfg)
+
+
 class _Ray:
     def __init__(self, cfg: DatagenConfig):
         import ray
@@ -499,7 +570,7 @@ def generate(
     if writer.num_trajectories >= cfg.num_trajectories:
         writer.mark_complete()
         return summary
-    ex = _InProcess(cfg) if cfg.workers == 0 and not cfg.ray_address else _Ray(cfg)
+    ex = _executor(cfg)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -598,8 +669,6 @@ def generate_problems(
 
     cfg = validate(cfg)
     if num_problems < 1:
-        from envs_mjx.core.config import ConfigError
-
         raise ConfigError(f"num_problems: must be >= 1, got {num_problems}")
     t0 = time.perf_counter()
     got: list = []

@@ -156,7 +156,7 @@ def _train(args, cfg) -> int:
         new = json.loads(json.dumps(record["train"]))
         for k, v in new.items():
             if (
-                k not in ("num_steps", "eval_every", "log_every", "checkpoint_every")
+                k not in ("num_steps", "max_seconds", "eval_every", "log_every", "checkpoint_every")
                 and old.get(k, v) != v
             ):
                 raise ConfigError(f"{k}: differs from the run being resumed in {args.out}")
@@ -186,7 +186,7 @@ def _train(args, cfg) -> int:
             result.params,
             cfg.model,
             cfg.robot_points,
-            metadata={"train": to_dict(cfg), "steps": cfg.num_steps},
+            metadata={"train": to_dict(cfg), "steps": result.metrics["step"]},
         )
         print(f"[train-mp] exported policy to {path}", file=sys.stderr, flush=True)
     return 0

@@ -48,6 +48,12 @@ class TrainConfig:
     learning_rate: float = field(1e-4, doc="Adam learning rate", low=0.0)
     max_grad_norm: float = field(0.0, doc="global gradient-norm clip; 0 = off", low=0.0)
     num_steps: int = field(100_000, doc="gradient steps in total", low=1)
+    max_seconds: float = field(
+        0.0,
+        doc="wall-clock budget (s): stop after the step that reaches it, then evaluate, "
+        "checkpoint and export as at the last step; resumable; 0 = off",
+        low=0.0,
+    )
     holdout_fraction: float = field(
         0.05, doc="share of scenes held out for evaluation", low=0.0, high=0.9
     )
@@ -352,6 +358,7 @@ def train(
     acc: dict[str, list] = {}
     t_log, n_log = time.perf_counter(), 0
     metrics: dict[str, float] = {}
+    t_start, done = time.perf_counter(), start
     for s in range(start, cfg.num_steps):
         batch = _to_device(train_stream.batch(s))
         state, m = step_fn(state, batch, jax.random.fold_in(k_train, s))
@@ -359,24 +366,29 @@ def train(
             acc.setdefault(k, []).append(v)
         n_log += 1
         done = s + 1
-        if done % cfg.log_every == 0 or done == cfg.num_steps or done % cfg.eval_every == 0:
+        last = done == cfg.num_steps or (
+            cfg.max_seconds > 0 and time.perf_counter() - t_start >= cfg.max_seconds
+        )
+        if done % cfg.log_every == 0 or last or done % cfg.eval_every == 0:
             metrics = {k: float(np.mean(jax.device_get(v))) for k, v in acc.items()}
             dt = time.perf_counter() - t_log
             metrics["time/steps_per_s"] = n_log / max(dt, 1e-9)
             metrics["time/samples_per_s"] = n_log * cfg.batch_size / max(dt, 1e-9)
-            if done % cfg.eval_every == 0 or done == cfg.num_steps:
+            if done % cfg.eval_every == 0 or last:
                 metrics.update(evaluate(state.params))
             history.append({"step": done, **metrics})
             if progress_fn is not None:
                 progress_fn(done, metrics)
             acc, t_log, n_log = {}, time.perf_counter(), 0
-        if ckpt is not None and (done % cfg.checkpoint_every == 0 or done == cfg.num_steps):
+        if ckpt is not None and (done % cfg.checkpoint_every == 0 or last):
             ckpt.save(done, state, {"step": done, "config": json.loads(json.dumps(to_dict(cfg)))})
+        if last:
+            break
     if ckpt is not None:
         ckpt.close()
     if not metrics:
         metrics = evaluate(state.params)
-    return TrainResult(state.params, metrics, history)
+    return TrainResult(state.params, {**metrics, "step": done}, history)
 
 
 def restore_params(checkpoint_dir: str, cfg: TrainConfig, step: int | None = None):

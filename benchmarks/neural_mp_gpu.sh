@@ -1,0 +1,51 @@
+# GPU machine: Neural MP end to end on one warm machine, one stage per device call:
+#   bash benchmarks/neural_mp_gpu.sh datagen SECONDS [WORKERS]   expert data on the CPU cores
+#       (`genjax datagen neural-mp`, spawned worker processes: Ray does not travel), niced so
+#       that GPU jobs of the same call keep their host threads; resumable
+#   bash benchmarks/neural_mp_gpu.sh train SECONDS               `genjax train-mp` on it
+#       (thesis sizes, `--train.max_seconds`), then export; resumable
+#   bash benchmarks/neural_mp_gpu.sh eval SECONDS PROBLEMS [LIMIT] `genjax mp-eval` of the base
+#       policy, then policy + TTO (100 x 100 rollouts), on the held-out problem JSON (.xz ok)
+# Data in /tmp/mpdata, run in /tmp/mprun; summaries and reports go to $OUT as they are written.
+source benchmarks/gpu_setup.sh
+export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
+STAGE=${1:?"stage: datagen|train|eval"}; SECS=${2:?"seconds"}
+D=/tmp/mpdata; R=/tmp/mprun
+summary() {  # the dataset's manifest, without its per-shard list
+  python3 - "$D" > $OUT/mp_datagen.json <<'EOF'
+import json, sys
+m = json.load(open(sys.argv[1] + "/manifest.json"))
+print(json.dumps({k: v for k, v in m.items() if k != "shards"} | {"num_shards": len(m["shards"])}))
+EOF
+}
+case $STAGE in
+datagen)
+  W=${3:-12}
+  t0=$(date +%s)
+  ( while sleep 30; do [ -f $D/manifest.json ] && summary; done ) &
+  SUM=$!
+  timeout $SECS nice -n 10 python3 -m genjax.cli datagen neural-mp --num-trajectories 10000000 \
+    --out $D --workers $W --backend processes --seed 0 --shard-size 4 --quiet > $OUT/mp_datagen.log 2>&1
+  kill $SUM 2>/dev/null; summary
+  echo "datagen $(( $(date +%s) - t0 )) s: $(cat $OUT/mp_datagen.json)"
+  ;;
+train)
+  resume=""; [ -d $R/checkpoints ] && resume="--resume"
+  timeout $(( SECS + 120 )) python3 -m genjax.cli train-mp --data $D --out $R $resume \
+    --train.max_seconds $SECS --train.checkpoint_every 2000 2>&1 \
+    | grep -v -i "warn" | tr '\r' '\n' | tail -c 20000 > $OUT/mp_train.log
+  tail -5 $OUT/mp_train.log
+  cp $R/config.json $R/metrics.jsonl $R/eval.json $OUT/ 2>/dev/null
+  ;;
+eval)
+  P=${3:?"problem JSON"}; LIMIT=${4:+--limit $4}
+  case $P in *.xz) xz -dc $P > /tmp/problems.json; P=/tmp/problems.json ;; esac
+  t0=$(date +%s)
+  for kind in neural-mp-base neural-mp; do
+    left=$(( SECS - ($(date +%s) - t0) ))
+    [ $left -gt 30 ] || break
+    timeout $left python3 -m genjax.cli mp-eval --problems $P --planner $kind:$R/export --budget 10 \
+      --out $OUT/mp_eval_$kind.json $LIMIT 2>&1 | grep -v -i warn | tail -3
+  done
+  ;;
+esac

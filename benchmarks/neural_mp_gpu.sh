@@ -5,7 +5,8 @@
 #   bash benchmarks/neural_mp_gpu.sh train SECONDS               `genjax train-mp` on it
 #       (thesis sizes, `--train.max_seconds`), then export; resumable
 #   bash benchmarks/neural_mp_gpu.sh eval SECONDS PROBLEMS [LIMIT] `genjax mp-eval` of the base
-#       policy, then policy + TTO (100 x 100 rollouts), on the held-out problem JSON (.xz ok)
+#       policy and of policy + TTO (100 x 100 rollouts), two processes at once, on the held-out
+#       problem JSON (.xz ok); reports are rewritten after every problem
 # Data in /tmp/mpdata, run in /tmp/mprun; summaries and reports go to $OUT as they are written.
 source benchmarks/gpu_setup.sh
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
@@ -40,12 +41,10 @@ train)
 eval)
   P=${3:?"problem JSON"}; LIMIT=${4:+--limit $4}
   case $P in *.xz) xz -dc $P > /tmp/problems.json; P=/tmp/problems.json ;; esac
-  t0=$(date +%s)
-  for kind in neural-mp-base neural-mp; do
-    left=$(( SECS - ($(date +%s) - t0) ))
-    [ $left -gt 30 ] || break
-    timeout $left python3 -m genjax.cli mp-eval --problems $P --planner $kind:$R/export --budget 10 \
-      --out $OUT/mp_eval_$kind.json $LIMIT 2>&1 | grep -v -i warn | tail -3
+  for kind in neural-mp-base neural-mp; do  # both at once (one GPU): planning times are shared-GPU
+    ( timeout $SECS python3 -m genjax.cli mp-eval --problems $P --planner $kind:$R/export --budget 10 \
+      --out $OUT/mp_eval_$kind.json $LIMIT 2>&1 | grep -v -i warn | tail -3 ) &
   done
+  wait
   ;;
 esac

@@ -165,21 +165,54 @@ def test_antipodal_grasps(family):
     assert np.all(g.width < 0.08) and np.all(g.width > 0)
     assert np.all(rot[:, 2, 2] < gcfg.approach_max_z)  # approach points down
     y = rot[:, :, 1]
-    pos = g.pos.astype(np.float64)
-    c_plus = pos + y * g.width[:, None] / 2
-    c_minus = pos - y * g.width[:, None] / 2
-    d1, t1 = _closest(obj.mesh, c_plus)
-    d2, t2 = _closest(obj.mesh, c_minus)
-    assert d1.max() < 1e-5 and d2.max() < 1e-5  # both contacts on the surface
+    tcp = g.pos.astype(np.float64)
+    # Full-depth grasps centre the TCP between the contacts; second-pass ones (thin objects)
+    # back the hand off max_retreat along the approach: find which each grasp is.
+    best = None
+    for r in (0.0, gcfg.max_retreat):
+        pos = tcp + r * rot[:, :, 2]
+        c_plus = pos + y * g.width[:, None] / 2
+        c_minus = pos - y * g.width[:, None] / 2
+        d1, t1 = _closest(obj.mesh, c_plus)
+        d2, t2 = _closest(obj.mesh, c_minus)
+        d = np.maximum(d1, d2)
+        if best is None:
+            best = (d, pos, t1, t2)
+        else:
+            on = d < best[0]
+            best = tuple(np.where(on.reshape((-1,) + (1,) * (b.ndim - 1)), x, b)
+                         for x, b in zip((d, pos, t1, t2), best, strict=True))
+    d, pos, t1, t2 = best
+    assert d.max() < 1e-5  # both contacts on the surface
     cone = np.cos(np.arctan(gcfg.friction) + 1e-3)
     n1, n2 = obj.mesh.face_normals[t1], obj.mesh.face_normals[t2]
     assert np.all(np.einsum("ij,ij->i", n1, y) >= cone)  # outward normals along +-y
     assert np.all(np.einsum("ij,ij->i", n2, -y) >= cone)
     assert np.all(np.einsum("ij,ij->i", n1, n2) <= -np.cos(2 * np.arctan(gcfg.friction)) + 1e-6)
     assert np.all(obj.mesh.contains(pos))  # the centre lies between contacts, inside the solid
-    # Fingertips (tip_offset past the centre along +z) stay above the table at -rest_height.
-    tips = pos + rot[:, :, 2] * gcfg.tip_offset
+    # Fingertips (tip_offset past the TCP along +z) stay above the table at -rest_height.
+    tips = tcp + rot[:, :, 2] * gcfg.tip_offset
     assert np.all(tips[:, 2] > -obj.rest_height)
+
+
+def test_thin_lying_object_gets_backed_off_grasps():
+    # The pick default's capsule (7 x 2.6 x 2.6 cm, lying): at full depth every sampled
+    # approach's fingertips dip into the table; the second pass backs the hand off 6 mm.
+    from envs_mjx.skills.pick import PickConfig, _default_asset
+
+    obj = _default_asset(PickConfig(object_family="capsule"))
+    rng = np.random.default_rng(6)
+    full = sample_antipodal_grasps(obj, 64, rng, GraspConfig(max_retreat=0.0))
+    assert len(full) == 0
+    cfg = GraspConfig()
+    g = sample_antipodal_grasps(obj, 64, np.random.default_rng(6), cfg)
+    assert len(g) > 0
+    rot = g.rot.astype(np.float64)
+    centre = g.pos + cfg.max_retreat * rot[:, :, 2]  # the contacts' midpoint
+    d, _ = _closest(obj.mesh, centre + rot[:, :, 1] * g.width[:, None] / 2)
+    assert d.max() < 1e-5
+    tips = g.pos + rot[:, :, 2] * cfg.tip_offset
+    assert np.all(tips[:, 2] > -obj.rest_height + cfg.table_clearance)
 
 
 def test_grasps_deterministic_and_wide_object_has_none():

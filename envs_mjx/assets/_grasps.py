@@ -61,6 +61,14 @@ class GraspConfig:
         doc="object surface samples (plus mesh vertices) for the penetration test",
     )
     max_rounds: int = field(12, low=1, high=1000, doc="sampling rounds before giving up")
+    max_retreat: float = field(
+        0.006,
+        low=0.0,
+        high=0.05,
+        doc="when full-depth grasps are too few (thin objects lying flat: the fingertips would "
+        "dip into the table), a second pass backs the hand off this far along the approach, m "
+        "(the pads then hold the object below their centres); 0 = no second pass",
+    )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -162,8 +170,10 @@ def sample_antipodal_grasps(
     grasp axis (angle <= atan(mu); n_p is on the axis by construction) and min_width <= |pq|
     < max_width; spin `num_approach_angles` approach directions about the axis, keep those
     pointing down (z < approach_max_z) whose 3-box hand clears the table (z = -rest_height)
-    and the object. Deterministic given `rng`'s state. Returns fewer than `n` if the rounds
-    run out (e.g. an object too wide for the gripper everywhere).
+    and the object. If the rounds end with fewer than `n`, as many rounds again with the hand
+    backed off `max_retreat` along its approach (thin objects lying flat). Deterministic given
+    `rng`'s state. Returns fewer than `n` if the rounds run out (e.g. an object too wide for
+    the gripper everywhere).
     """
     cfg = validate(cfg or GraspConfig())
     mesh = asset.mesh
@@ -179,7 +189,10 @@ def sample_antipodal_grasps(
     batch = max(256, 4 * n // k + 64)
     got: list[Grasps] = []
     total = 0
-    for _ in range(cfg.max_rounds):
+    passes = (0.0, cfg.max_retreat) if cfg.max_retreat > 0 else (0.0,)
+    for retreat, _ in ((r, i) for r in passes for i in range(cfg.max_rounds)):
+        if total >= n:
+            break
         p, face = trimesh.sample.sample_surface(mesh, batch, seed=int(rng.integers(2**31)))
         n_p = mesh.face_normals[face]
         axis = -n_p
@@ -201,7 +214,7 @@ def sample_antipodal_grasps(
         z = z.reshape(-1, 3)
         x = np.cross(y, z)
         rot = np.stack([x, y, z], axis=-1)  # columns
-        pos = np.repeat(((p + q) / 2)[:, None], k, axis=1).reshape(-1, 3)
+        pos = np.repeat(((p + q) / 2)[:, None], k, axis=1).reshape(-1, 3) - retreat * z
         w = np.repeat(width, k)
         keep = z[:, 2] < cfg.approach_max_z
         keep &= ~_below_table(pos, rot, table_z, cfg)
@@ -221,8 +234,6 @@ def sample_antipodal_grasps(
                 total += len(idx)
             if total >= n:
                 break
-        if total >= n:
-            break
     if not got:
         return Grasps.empty()
     allg = Grasps(*(np.concatenate([getattr(g, f) for g in got]) for f in ("pos", "rot", "width")))

@@ -180,8 +180,10 @@ def test_antipodal_grasps(family):
             best = (d, pos, t1, t2)
         else:
             on = d < best[0]
-            best = tuple(np.where(on.reshape((-1,) + (1,) * (b.ndim - 1)), x, b)
-                         for x, b in zip((d, pos, t1, t2), best, strict=True))
+            best = tuple(
+                np.where(on.reshape((-1,) + (1,) * (b.ndim - 1)), x, b)
+                for x, b in zip((d, pos, t1, t2), best, strict=True)
+            )
     d, pos, t1, t2 = best
     assert d.max() < 1e-5  # both contacts on the surface
     cone = np.cos(np.arctan(gcfg.friction) + 1e-3)

@@ -62,6 +62,23 @@ def test_box_rest_poses_stay_at_rest_and_unstable_ones_are_dropped():
     assert not rest_poses.check_rest_poses(box, hulls, edge).any()
 
 
+def test_rest_faces_keep_a_faceted_cylinder_standing_pose():
+    # A 7 x 4 cm cylinder (16 side facets): its 16 lying rests all have the lowest COM, so
+    # the 6 lowest would all be lying; the diverse pick keeps both end faces too (where a
+    # cylinder that swung in the hand lands), and a box keeps all 6 faces.
+    cyl = objects.make_object("cylinder", 6, cfg=objects.ObjectConfig(size_range=(0.07, 0.07)))
+    normals, heights = rest_poses.stable_faces(np.concatenate(multi.slot_hulls(cyl, 1)))
+    assert len(normals) > 6 and np.allclose(heights[:6], heights[0])
+    axis = np.argmax(np.asarray(cyl.extents))  # the long axis
+    idx = rest_poses.diverse_faces(normals, 6)
+    ends = np.abs(normals[idx][:, axis]) > 0.99
+    assert idx[0] == 0 and ends.sum() == 2 and len(set(idx.tolist())) == 6
+    box = objects.make_object("box", 6, cfg=objects.ObjectConfig(size_range=(0.07, 0.07)))
+    bn, _ = rest_poses.stable_faces(np.concatenate(multi.slot_hulls(box, 1)))
+    np.testing.assert_array_equal(np.sort(rest_poses.diverse_faces(bn, 6)), np.arange(6))
+    assert len(rest_poses.diverse_faces(bn, 10)) == 6
+
+
 def test_place_shapes_and_finiteness(place_env, rollout):
     s0, s1 = rollout
     n = place_env.observation_size

@@ -94,18 +94,36 @@ def stable_faces(points: np.ndarray, margin: float = 1e-3) -> tuple[np.ndarray, 
     return np.array(out_n).reshape(-1, 3)[order], np.array(out_h)[order]
 
 
+def diverse_faces(normals: np.ndarray, k: int) -> np.ndarray:
+    """Indices of up to `k` of the stable faces `normals` [S, 3] (lowest COM first): the
+    lowest face, then repeatedly the face whose normal is farthest in angle from those
+    taken (ties: the lower COM). A faceted round object has many near-identical low faces
+    (a lying cylinder's side facets); taking the lowest k would drop its other rests (the
+    cylinder standing on an end), which a grasp that swings the object in hand lands in."""
+    normals = np.asarray(normals, float).reshape(-1, 3)
+    if len(normals) <= k:
+        return np.arange(len(normals))
+    taken = [0]
+    gap = np.arccos(np.clip(normals @ normals[0], -1.0, 1.0))
+    while len(taken) < k:
+        i = int(np.argmax(np.round(gap, 6)))  # argmax: first (lowest COM) of the ties
+        taken.append(i)
+        gap = np.minimum(gap, np.arccos(np.clip(normals @ normals[i], -1.0, 1.0)))
+    return np.array(taken)
+
+
 def candidate_rest_poses(
     hulls: Sequence[np.ndarray], max_stable: int = 4, num_yaw: int = 8
 ) -> RestPoses:
-    """Up to `max_stable` stable faces (`stable_faces`, lowest COM first) of the hull of
-    `hulls` (vertex arrays, object frame, origin = COM) x `num_yaw` yaw turns
+    """Up to `max_stable` stable faces (`stable_faces`, picked by `diverse_faces`) of the
+    hull of `hulls` (vertex arrays, object frame, origin = COM) x `num_yaw` yaw turns
     (k * 2 pi / num_yaw): the object orientations putting each face on the table."""
     from envs_mjx.assets._geometry import rotation_between
 
     pts = np.concatenate([np.asarray(h, float) for h in hulls])
     normals, _ = stable_faces(pts)
     quats, heights, sid, yaws = [], [], [], []
-    for j, n in enumerate(normals[:max_stable]):
+    for j, n in enumerate(normals[diverse_faces(normals, max_stable)]):
         r0 = rotation_between(n, np.array([0.0, 0.0, -1.0]))
         for k in range(num_yaw):
             a = 2 * np.pi * k / num_yaw

@@ -98,7 +98,12 @@ class PlaceConfig(PickConfig):
     rest_angle_tol: float = field(
         0.2, doc="success: down axis within this angle of a rest pose's (rad)", low=0.0
     )
-    rest_max_stable: int = field(4, doc="stable faces per object before the yaw turns", low=1)
+    rest_max_stable: int = field(
+        6,
+        doc="stable faces per object before the yaw turns (the most different ones, "
+        "envs_mjx.assets.rest_poses.diverse_faces)",
+        low=1,
+    )
     rest_num_yaw: int = field(8, doc="yaw turns per stable face", low=1)
     rest_check_seconds: float = field(
         0.5, doc="simulated time a rest pose must stay at rest (s)", low=0.0

@@ -64,8 +64,8 @@ def test_box_rest_poses_stay_at_rest_and_unstable_ones_are_dropped():
 
 def test_rest_faces_keep_a_faceted_cylinder_standing_pose():
     # A 7 x 4 cm cylinder (16 side facets): its 16 lying rests all have the lowest COM, so
-    # the 6 lowest would all be lying; the diverse pick keeps both end faces too (where a
-    # cylinder that swung in the hand lands), and a box keeps all 6 faces.
+    # the 6 lowest would be neighbouring side facets; the diverse pick spreads the lying
+    # ones over the roll circle and keeps both end faces, and a box keeps all 6 faces.
     cyl = objects.make_object("cylinder", 6, cfg=objects.ObjectConfig(size_range=(0.07, 0.07)))
     normals, heights = rest_poses.stable_faces(np.concatenate(multi.slot_hulls(cyl, 1)))
     assert len(normals) > 6 and np.allclose(heights[:6], heights[0])
@@ -73,6 +73,9 @@ def test_rest_faces_keep_a_faceted_cylinder_standing_pose():
     idx = rest_poses.diverse_faces(normals, 6)
     ends = np.abs(normals[idx][:, axis]) > 0.99
     assert idx[0] == 0 and ends.sum() == 2 and len(set(idx.tolist())) == 6
+    side = normals[idx][~ends]
+    cos = side @ side.T
+    assert np.max(cos - 2 * np.eye(len(side))) < np.cos(np.radians(80))  # >= 80 deg apart
     box = objects.make_object("box", 6, cfg=objects.ObjectConfig(size_range=(0.07, 0.07)))
     bn, _ = rest_poses.stable_faces(np.concatenate(multi.slot_hulls(box, 1)))
     np.testing.assert_array_equal(np.sort(rest_poses.diverse_faces(bn, 6)), np.arange(6))

@@ -97,9 +97,11 @@ def stable_faces(points: np.ndarray, margin: float = 1e-3) -> tuple[np.ndarray, 
 def diverse_faces(normals: np.ndarray, k: int) -> np.ndarray:
     """Indices of up to `k` of the stable faces `normals` [S, 3] (lowest COM first): the
     lowest face, then repeatedly the face whose normal is farthest in angle from those
-    taken (ties: the lower COM). A faceted round object has many near-identical low faces
-    (a lying cylinder's side facets); taking the lowest k would drop its other rests (the
-    cylinder standing on an end), which a grasp that swings the object in hand lands in."""
+    taken (ties: the lower COM). A faceted round object has many equally low faces (a lying
+    cylinder's side facets): the lowest k were neighbouring facets covering a small arc of
+    its roll, so a cylinder that rolled about its axis in the hand matched no rest pose and
+    its standing rests were dropped; the most different faces spread over the roll circle
+    and keep the ends."""
     normals = np.asarray(normals, float).reshape(-1, 3)
     if len(normals) <= k:
         return np.arange(len(normals))

@@ -501,8 +501,6 @@ def _executor(cfg: DatagenConfig):
     if backend == "processes":
         if cfg.ray_address:
             raise ConfigError("backend: 'processes' cannot use ray_address")
-        if cfg.workers < 1:
-            raise ConfigError("workers: backend 'processes' needs workers >= 1")
         return _Processes(cfg)
     return _Ray(cfg)
 

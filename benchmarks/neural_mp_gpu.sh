@@ -7,13 +7,20 @@
 #   bash benchmarks/neural_mp_gpu.sh eval SECONDS PROBLEMS [LIMIT] `genjax mp-eval` of the base
 #       policy and of policy + TTO (100 x 100 rollouts), two processes at once, on the held-out
 #       problem JSON (.xz ok); reports are rewritten after every problem
-# Data in /tmp/mpdata, run in /tmp/mprun; summaries and reports go to $OUT as they are written.
+# Data in /tmp/mpdata, run in /tmp/mprun; logs, summaries and reports of every stage so far
+# collect in /tmp/mpout and return as ONE file, $OUT/mp.tar, refreshed every 20 s (a call
+# brings back at most 8 files).
 source benchmarks/gpu_setup.sh
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
 STAGE=${1:?"stage: datagen|train|eval"}; SECS=${2:?"seconds"}
-D=/tmp/mpdata; R=/tmp/mprun
+D=/tmp/mpdata; R=/tmp/mprun; M=/tmp/mpout
+mkdir -p $M
+bundle() { tar -cf $OUT/mp.tar.part -C $M . 2>/dev/null && mv $OUT/mp.tar.part $OUT/mp.tar; }
+( while sleep 20; do bundle; done ) &
+BUNDLER=$!
+trap 'kill $BUNDLER 2>/dev/null; bundle' EXIT
 summary() {  # the dataset's manifest, without its per-shard list
-  python3 - "$D" > $OUT/mp_datagen.json <<'EOF'
+  python3 - "$D" > $M/mp_datagen.json <<'EOF'
 import json, sys
 m = json.load(open(sys.argv[1] + "/manifest.json"))
 print(json.dumps({k: v for k, v in m.items() if k != "shards"} | {"num_shards": len(m["shards"])}))
@@ -26,25 +33,27 @@ datagen)
   ( while sleep 30; do [ -f $D/manifest.json ] && summary; done ) &
   SUM=$!
   timeout $SECS nice -n 10 python3 -m genjax.cli datagen neural-mp --num-trajectories 10000000 \
-    --out $D --workers $W --backend processes --seed 0 --shard-size 4 --quiet > $OUT/mp_datagen.log 2>&1
+    --out $D --workers $W --backend processes --seed 0 --shard-size 4 --quiet > $M/mp_datagen.log 2>&1
   kill $SUM 2>/dev/null; summary
-  echo "datagen $(( $(date +%s) - t0 )) s: $(cat $OUT/mp_datagen.json)"
+  echo "datagen $(( $(date +%s) - t0 )) s: $(cat $M/mp_datagen.json)"
   ;;
 train)
   resume=""; [ -d $R/checkpoints ] && resume="--resume"
   timeout $(( SECS + 120 )) python3 -m genjax.cli train-mp --data $D --out $R $resume \
     --train.max_seconds $SECS --train.checkpoint_every 2000 2>&1 \
-    | grep -v -i "warn" | tr '\r' '\n' | tail -c 20000 > $OUT/mp_train.log
-  tail -5 $OUT/mp_train.log
-  cp $R/config.json $R/metrics.jsonl $R/eval.json $OUT/ 2>/dev/null
+    | grep -v -i "warn" | tr '\r' '\n' | tail -c 20000 > $M/mp_train.log
+  tail -5 $M/mp_train.log
+  cp $R/config.json $R/metrics.jsonl $R/eval.json $M/ 2>/dev/null
   ;;
 eval)
   P=${3:?"problem JSON"}; LIMIT=${4:+--limit $4}
   case $P in *.xz) xz -dc $P > /tmp/problems.json; P=/tmp/problems.json ;; esac
+  PIDS=()
   for kind in neural-mp-base neural-mp; do  # both at once (one GPU): planning times are shared-GPU
     ( timeout $SECS python3 -m genjax.cli mp-eval --problems $P --planner $kind:$R/export --budget 10 \
-      --out $OUT/mp_eval_$kind.json $LIMIT 2>&1 | grep -v -i warn | tail -3 ) &
+      --out $M/mp_eval_$kind.json $LIMIT 2>&1 | grep -v -i warn | tail -3 ) &
+    PIDS+=($!)
   done
-  wait
+  wait "${PIDS[@]}"
   ;;
 esac

@@ -129,8 +129,8 @@ def test_grasp_handle_start_distribution(sampling):
     rng = np.random.default_rng(0)
     kps = jnp.asarray(rng.uniform(-0.05, 0.05, (16, 3)) * np.array([0.2, 1.0, 1.0]), jnp.float32)
     centre = jnp.array([0.01, 0.0, 0.0])
-    keys = jax.random.split(jax.random.PRNGKey(0), (1000, 6))
-    off, aim, noise = jax.vmap(lambda k: start_offset(cfg, centre, kps, *k))(keys)
+    keys = jax.random.split(jax.random.PRNGKey(0), 1000)
+    off, aim, noise = jax.vmap(lambda k: start_offset(cfg, centre, kps, k))(keys)
     pos = np.asarray(off + centre)
     if sampling == "shell":
         r = np.linalg.norm(pos - np.asarray(centre), axis=1)
@@ -200,6 +200,26 @@ def test_grasp_handle_shapes_and_filter(grasp_env):
     away = pos - 0.12 * rot[:, :, 2]
     assert not np.any(np.asarray(check(away, rot)))
     assert 0 < len(grasp_env.grasps) <= 32
+
+
+@pytest.mark.slow
+def test_grasp_handle_reset_aims_at_the_handle(grasp_env):
+    # reset composes start_offset: the TCP sits within init_radius (+ the face offset) of a
+    # handle key-point and its approach axis points at one within the rotation noise.
+    cfg = grasp_env.config
+    s = jax.jit(jax.vmap(grasp_env.reset))(jax.random.split(jax.random.PRNGKey(3), 16))
+    ok = np.asarray(s.info["ik_error"]) < 0.005  # starts the IK reached exactly
+    assert ok.sum() >= 8
+    for w in np.flatnonzero(ok):
+        d = jax.tree.map(lambda x, w=w: x[w], s.data)
+        p, r, _, _ = grasp_env._tcp(d)
+        hp, hr = grasp_env._handle_pose(d)
+        kp = np.asarray(hp + grasp_env._keypoints @ hr.T)
+        v = kp - np.asarray(p)
+        dist = np.linalg.norm(v, axis=1)
+        assert dist.min() <= cfg.init_radius + cfg.init_face_offset + 0.005  # IK error < 5 mm
+        ang = np.arccos(np.clip((v / dist[:, None]) @ np.asarray(r)[:, 2], -1, 1)).min()
+        assert ang <= cfg.init_rot_noise + 0.03, (w, np.degrees(ang))
 
 
 @pytest.mark.slow

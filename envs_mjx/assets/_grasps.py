@@ -190,7 +190,8 @@ def sample_antipodal_grasps(
     got: list[Grasps] = []
     total = 0
     passes = (0.0, cfg.max_retreat) if cfg.max_retreat > 0 else (0.0,)
-    for retreat, _ in ((r, i) for r in passes for i in range(cfg.max_rounds)):
+    rounds = [r for r in passes for _ in range(cfg.max_rounds)]  # the hand's back-off per round
+    for retreat in rounds:
         if total >= n:
             break
         p, face = trimesh.sample.sample_surface(mesh, batch, seed=int(rng.integers(2**31)))

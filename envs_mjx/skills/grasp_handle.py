@@ -215,7 +215,7 @@ def _axis_angle_mat(axis: jax.Array, angle: jax.Array) -> jax.Array:
     return jnp.eye(3) + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * (k @ k)
 
 
-def start_offset(cfg, grip_centre, keypoints, k_el, k_az, k_rad, k_kp, k_axis, k_angle):
+def start_offset(cfg, grip_centre, keypoints, key):
     """Start TCP offset from the grip centre, aim point (both handle frame, m; +x out of the
     face) and world rotation noise [3, 3] of the grasp_handle start distribution.
 
@@ -224,6 +224,7 @@ def start_offset(cfg, grip_centre, keypoints, k_el, k_az, k_rad, k_kp, k_axis, k
     facing out (elevation >= init_min_elevation) and r = init_radius * U^(1/3) (uniform in the
     half-ball), aimed at p, then rotated by U(-init_rot_noise, init_rot_noise) about a random
     axis. 'shell': the grip centre + u * (init_radius + U(0, init_tolerance)), aimed at it."""
+    k_el, k_az, k_rad, k_kp, k_axis, k_angle = jax.random.split(key, 6)
     el = jax.random.uniform(k_el, (), minval=cfg.init_min_elevation, maxval=jnp.pi / 2)
     az = jax.random.uniform(k_az, (), minval=-jnp.pi, maxval=jnp.pi)
     u = jnp.stack([jnp.sin(el), jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az)])
@@ -554,14 +555,12 @@ class GraspHandleEnv(ArticulatedSkillEnv):
 
     def reset(self, key: jax.Array) -> State:
         cfg = self.config
-        k = jax.random.split(key, 10)
+        k = jax.random.split(key, 5)
         root_pos, root_quat = self.sample_start_placement(k[1])
         lo, hi = self._joint_range()[0], self._joint_range()[1]
         q0 = lo + (hi - lo) * jax.random.uniform(k[2], (), maxval=cfg.init_joint_ratio)
-        offset_h, aim_h, noise = start_offset(
-            cfg, self._grip_centre, self._keypoints, k[3], k[4], k[5], k[7], k[8], k[9]
-        )
-        roll = jax.random.uniform(k[6], (), minval=-jnp.pi, maxval=jnp.pi)
+        offset_h, aim_h, noise = start_offset(cfg, self._grip_centre, self._keypoints, k[3])
+        roll = jax.random.uniform(k[4], (), minval=-jnp.pi, maxval=jnp.pi)
         return self.compose(k[0], root_pos, root_quat, q0, offset_h, roll, aim_h, noise)
 
     def compose(

@@ -38,8 +38,10 @@ from envs_mjx.robots.panda.model import FINGER_MAX
 from envs_mjx.skills.grasp_handle import (
     ArticulatedSkillConfig,
     ArticulatedSkillEnv,
+    _chunked,
     _direction_factor,
     _hash_file,
+    _part_signature,
     _reward_grasp_keypoint,
     _save_npz_atomic,
 )
@@ -131,28 +133,55 @@ class ArticulateEnv(ArticulatedSkillEnv):
                 f"handle_family: no scripted grasp of {self.handle.name!r} produced a "
                 "grasped start state (try another handle_seed)"
             )
-        self._starts = {k: jnp.asarray(v, jnp.float32) for k, v in self.start_states.items()}
+        if self.handle_set is None:
+            self._starts = {k: jnp.asarray(v, jnp.float32) for k, v in self.start_states.items()}
+        else:
+            self._init_multi_starts()
         self._partial = (
             float(np.deg2rad(config.door_partial_deg)) if config.asset.kind == "door" else 0.0
         )
 
     # ---------------------------------------------------------------- start states
+    def _init_multi_starts(self) -> None:
+        """Per-handle start tables [num_handles, M, ...] (M = the most any handle has, rows
+        cycled), `_start_count` [num_handles] and `has_starts`; reset draws a handle that has
+        start states, then one of its own."""
+        st = self.start_states
+        hid = st["handle_id"].astype(int)
+        n_h = len(self.handle_set)
+        count = np.bincount(hid, minlength=n_h)
+        m = int(count.max())
+        self.has_starts = count > 0
+        tables = {}
+        for k in _START_FIELDS:
+            v = st[k]
+            rows = np.zeros((n_h, m) + v.shape[1:], np.float32)
+            for h in np.flatnonzero(self.has_starts):
+                mine = v[hid == h]
+                rows[h] = mine[np.arange(m) % len(mine)]
+            tables[k] = jnp.asarray(rows)
+        self._starts = tables
+        self._start_count = jnp.asarray(np.maximum(count, 1), jnp.int32)
+
     def _start_ratio(self):
         lo, hi = self.config.init_joint_ratio
         return (lo, hi) if self.config.task == "open" else (1.0 - hi, 1.0 - lo)
 
-    def scripted_start(self, key: jax.Array):
-        """One grasped-handle candidate: (record dict, valid bool). Unbatched; vmap it."""
+    def scripted_start(self, key: jax.Array, handle_id: jax.Array | None = None):
+        """One grasped-handle candidate: (record dict, valid bool). Unbatched; vmap it.
+        handle_id: int32 [] (multi-handle batch)."""
         cfg = self.config
         k = jax.random.split(key, 5)
         root_pos, root_quat = self.sample_start_placement(k[0])
         lo, hi = self._joint_range()[0], self._joint_range()[1]
         r0, r1 = self._start_ratio()
         q0 = lo + (hi - lo) * jax.random.uniform(k[1], (), minval=r0, maxval=r1)
-        g = jax.random.randint(k[2], (), 0, self._grasp_pos.shape[0])
-        data, (hp, hr) = self._placed(root_pos, root_quat, q0)
+        g_pos = self._row(self._grasp_pos, handle_id)
+        g_rot = self._row(self._grasp_rot, handle_id)
+        g = jax.random.randint(k[2], (), 0, g_pos.shape[0])
+        data, (hp, hr) = self._placed(root_pos, root_quat, q0, handle_id)
         data, ik_err = self._arm_at(
-            data, hp + hr @ self._grasp_pos[g], hr @ self._grasp_rot[g], jnp.full((2,), FINGER_MAX)
+            data, hp + hr @ g_pos[g], hr @ g_rot[g], jnp.full((2,), FINGER_MAX)
         )
         p0, rot0, _, _ = self._tcp(data)
 
@@ -186,15 +215,28 @@ class ArticulateEnv(ArticulatedSkillEnv):
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
         held = self._finger_gap(data) > cfg.grasp_success_gap
         valid = (
-            held
-            & (ik_err < 0.01)
-            & finite
-            & (jnp.linalg.norm(rec["rel_pos"] - self._grasp_pos[g]) < 0.03)
+            held & (ik_err < 0.01) & finite & (jnp.linalg.norm(rec["rel_pos"] - g_pos[g]) < 0.03)
         )
+        if handle_id is not None:
+            rec["handle_id"] = jnp.asarray(handle_id, jnp.float32)
         return rec, valid
 
     def _cached_start_states(self) -> dict[str, np.ndarray]:
+        """Valid scripted starts (`_START_FIELDS`, float32), disk-cached. Multi-handle batch:
+        `start_candidates` tries per handle with a pre-grasp, up to `num_start_states` kept
+        per handle, plus a `handle_id` column."""
         cfg = self.config
+        if self.handle_set is None:
+            handles = [
+                self.handle.name,
+                [
+                    (p.type, np.round(p.size, 6).tolist(), np.round(p.pos, 6).tolist())
+                    for p in self.handle.parts
+                ],
+            ]
+        else:
+            hs = self.handle_set
+            handles = [hs.slot_types] + [(h.name, _part_signature(h)) for h in hs.assets]
         path = (
             _hash_file(
                 "articulated_starts",
@@ -202,11 +244,7 @@ class ArticulateEnv(ArticulatedSkillEnv):
                     np.frombuffer(model_fingerprint(self.mj_model), np.uint8),
                     np.asarray(self._grasp_pos),
                     np.asarray(self._grasp_rot),
-                    self.handle.name,
-                    [
-                        (p.type, np.round(p.size, 6).tolist(), np.round(p.pos, 6).tolist())
-                        for p in self.handle.parts
-                    ],
+                    *handles,
                     self.scene.source.name,
                     cfg.asset,
                     cfg.task,
@@ -232,22 +270,44 @@ class ArticulateEnv(ArticulatedSkillEnv):
             )
             + ".npz"
         )
+        fields = _START_FIELDS + (() if self.handle_set is None else ("handle_id",))
         if os.path.exists(path):
             with np.load(path, allow_pickle=False) as z:
-                out = {k: z[k] for k in _START_FIELDS}
-        else:
+                out = {k: z[k] for k in fields}
+        elif self.handle_set is None:
             keys = jax.random.split(jax.random.PRNGKey(cfg.handle_seed + 1), cfg.start_candidates)
             rec, valid = jax.jit(jax.vmap(self.scripted_start))(keys)
             valid = np.asarray(valid)
             out = {k: np.asarray(v)[valid].astype(np.float32) for k, v in rec.items()}
             _save_npz_atomic(path, **out)
-        return {k: v[: cfg.num_start_states] for k, v in out.items()}
+        else:
+            hid = np.repeat(np.flatnonzero(self.has_grasps), cfg.start_candidates).astype(np.int32)
+            keys = jax.random.split(jax.random.PRNGKey(cfg.handle_set_seed + 1), len(hid))
+            rec, valid = _chunked(jax.jit(jax.vmap(self.scripted_start)), (np.asarray(keys), hid))
+            valid = valid.astype(bool)
+            out = {k: np.asarray(v)[valid].astype(np.float32) for k, v in rec.items()}
+            _save_npz_atomic(path, **out)
+        if self.handle_set is None:
+            return {k: v[: cfg.num_start_states] for k, v in out.items()}
+        h = out["handle_id"].astype(int)
+        rank = np.zeros(len(h), int)  # position of each record among its handle's
+        for i in np.unique(h):
+            rank[h == i] = np.arange(np.sum(h == i))
+        keep = rank < cfg.num_start_states
+        return {k: v[keep] for k, v in out.items()}
 
     # ---------------------------------------------------------------- reset / step
     def reset(self, key: jax.Array) -> State:
         k0, k1 = jax.random.split(key)
-        i = jax.random.randint(k1, (), 0, self._starts["q"].shape[0])
-        s = {k: v[i] for k, v in self._starts.items()}
+        hid = None
+        if self.handle_set is None:
+            i = jax.random.randint(k1, (), 0, self._starts["q"].shape[0])
+            s = {k: v[i] for k, v in self._starts.items()}
+        else:  # a handle with start states, then one of its own
+            p = jnp.asarray(self.handle_probs(self.has_starts), jnp.float32)
+            hid = jax.random.choice(jax.random.fold_in(key, 1), len(p), p=p)
+            i = jax.random.randint(k1, (), 0, self._start_count[hid])
+            s = {k: v[hid, i] for k, v in self._starts.items()}
         return self.compose(
             k0,
             s["root_pos"],
@@ -257,13 +317,17 @@ class ArticulateEnv(ArticulatedSkillEnv):
             s["rel_rot"],
             s["fingers"],
             s["q_arm"],
+            hid,
         )
 
-    def compose(self, rng, root_pos, root_quat, q0, rel_pos, rel_rot, fingers, q_arm) -> State:
+    def compose(
+        self, rng, root_pos, root_quat, q0, rel_pos, rel_rot, fingers, q_arm, handle_id=None
+    ) -> State:
         """Initial state from a stored grasp: TCP at (rel_pos [3], rel_rot [3,3]) in the
-        handle frame of this world's asset at joint `q0`, fingers [2] (m), IK seed q_arm."""
+        handle frame of this world's asset at joint `q0`, fingers [2] (m), IK seed q_arm.
+        handle_id: int32 [] handle of the multi-handle batch (required there)."""
         cfg = self.config
-        data, (hp, hr) = self._placed(root_pos, root_quat, q0)
+        data, (hp, hr) = self._placed(root_pos, root_quat, q0, handle_id)
         data, ik_err = self._arm_at(
             data, hp + hr @ rel_pos, hr @ rel_rot, fingers, q_seed=q_arm, ik_iters=30
         )
@@ -297,7 +361,7 @@ class ArticulateEnv(ArticulatedSkillEnv):
 
     def _reward_terms(self, data, info, tcp_pos, tcp_rot, action):
         hp, hr = self._handle_pose(data)
-        gp, gr = self._grasps_world(hp, hr)
+        gp, gr = self._grasps_world(hp, hr, self._handle_id(data))
         lo, hi = self._joint_range()[0], self._joint_range()[1]
         rel = hr.T @ (tcp_pos - hp)
         a_h = hr.T @ jnp.clip(action[:3], -1.0, 1.0)

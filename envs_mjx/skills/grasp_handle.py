@@ -36,9 +36,11 @@ from mujoco import mjx
 
 from envs_mjx.assets.articulated import (
     ArticulatedConfig,
+    HandleLayout,
     add_articulated,
     articulated_ids,
     make_handle,
+    make_handle_set,
     make_randomization_fn,
     sample_handle_grasps,
     sample_placement,
@@ -86,6 +88,17 @@ class ArticulatedSkillConfig:
         "bar", doc="procedural handle family: bar|u_pull|d_pull|t_bar|knob|edge"
     )
     handle_seed: int = field(0, doc="seed of the procedural handle", low=0)
+    num_handles: int = field(
+        0,
+        doc="multi-handle batch: >0 gives every world its own handle, drawn per reset from this "
+        "many procedural ones (typed per-world geometry slots, "
+        "envs_mjx.assets.articulated.handle_set); 0 = the one handle_family/handle_seed handle",
+        low=0,
+    )
+    handle_set_seed: int = field(0, doc="seed of the handle set (num_handles > 0)", low=0)
+    handle_families: tuple[str, ...] = field(
+        (), doc="families of the handle set, used in turn (num_handles > 0; empty = all)"
+    )
     handle_orientation: str = field(
         "auto",
         doc="handle long axis: auto (doors vertical, drawers horizontal)|vertical|horizontal",
@@ -146,6 +159,11 @@ class ArticulatedSkillConfig:
         if self.handle_family not in HANDLE_FAMILIES:
             raise ConfigError(
                 f"handle_family: must be one of {list(HANDLE_FAMILIES)}, got {self.handle_family!r}"
+            )
+        bad = [f for f in self.handle_families if f not in HANDLE_FAMILIES]
+        if bad:
+            raise ConfigError(
+                f"handle_families: unknown {bad}, choose from {list(HANDLE_FAMILIES)}"
             )
 
 
@@ -240,6 +258,20 @@ def start_offset(cfg, grip_centre, keypoints, key):
     return pos - grip_centre, point, _axis_angle_mat(axis, angle)
 
 
+def _chunked(fn, args, chunk: int = 1024):
+    """`fn(*args)` (a jitted vmap) over chunks of the leading axis as numpy, the last chunk
+    padded to the chunk size so one program serves all."""
+    n = len(args[0])
+    chunk = min(chunk, n)
+    outs = []
+    for s in range(0, n, chunk):
+        idx = np.minimum(np.arange(s, s + chunk), n - 1)
+        r = fn(*(jnp.asarray(a[idx]) for a in args))
+        m = min(chunk, n - s)
+        outs.append(jax.tree.map(lambda x, m=m: np.asarray(x)[:m], r))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+
+
 def _hash_file(tag: str, parts) -> str:
     h = hashlib.sha256()
     for p in parts:
@@ -247,6 +279,27 @@ def _hash_file(tag: str, parts) -> str:
             np.ascontiguousarray(p).tobytes() if isinstance(p, np.ndarray) else repr(p).encode()
         )
     return os.path.join(cache_root(), tag, h.hexdigest()[:32])
+
+
+def _sample_set_grasps(handle_set, n: int, seed: int):
+    """Antipodal pre-grasps (up to `n`) of every handle of the set: list of `Grasps`."""
+    seeds = np.random.SeedSequence(seed).generate_state(len(handle_set), dtype=np.uint32)
+    return [
+        sample_handle_grasps(h, n, np.random.default_rng(int(s)))
+        for h, s in zip(handle_set.assets, seeds, strict=True)
+    ]
+
+
+def _part_signature(handle) -> list:
+    return [
+        (
+            p.type,
+            np.round(p.size, 6).tolist(),
+            np.round(p.pos, 6).tolist(),
+            np.round(p.quat, 6).tolist(),
+        )
+        for p in handle.parts
+    ]
 
 
 def _save_npz_atomic(path: str, **arrays) -> None:
@@ -257,7 +310,15 @@ def _save_npz_atomic(path: str, **arrays) -> None:
 
 
 class ArticulatedSkillEnv(Env):
-    """Scene, physics and handle geometry shared by the articulated skills (one world)."""
+    """Scene, physics and handle geometry shared by the articulated skills (one world).
+
+    With `num_handles > 0` the handle body holds typed geometry slots and every world's
+    handle id lives in `data.userdata[0]` (`_handle_id`); `_world_model` swaps that
+    handle's rows into the model for every kinematics/physics call, and the per-handle
+    tables (`_keypoints` [N, 16, 3], `_grip_centre` [N, 3], `_grasp_pos` [N, G, 3],
+    `_grasp_rot` [N, G, 3, 3]) are indexed with it (`_row`). See
+    `envs_mjx.assets.articulated.handle_set` for the mechanism and its memory per handle.
+    """
 
     def __init__(self, config: ArticulatedSkillConfig, handle=None, grasps=None):
         self.config = cfg = validate(config)
@@ -267,16 +328,27 @@ class ArticulatedSkillEnv(Env):
             if cfg.handle_orientation == "auto"
             else cfg.handle_orientation == "vertical"
         )
+        self.handle_set = None  # multi-handle batch: an articulated.HandleSet
+        if cfg.num_handles:
+            self.handle_set = make_handle_set(
+                cfg.num_handles, cfg.handle_set_seed, vertical, cfg.handle_families
+            )
+            handle = self.handle_set.assets[0]
+            if grasps is None:
+                grasps = _sample_set_grasps(
+                    self.handle_set, cfg.grasp_candidates, cfg.handle_set_seed
+                )
         self.handle = handle or make_handle(cfg.handle_family, cfg.handle_seed, vertical=vertical)
         if grasps is None:
             grasps = sample_handle_grasps(
                 self.handle, cfg.grasp_candidates, np.random.default_rng(cfg.handle_seed)
             )
-        if len(grasps) == 0:
+        if self.handle_set is None and len(grasps) == 0:
             raise ValueError(f"handle_family: no antipodal grasp found on {self.handle.name!r}")
 
         def add_target(spec):
-            add_articulated(spec, self.handle, acfg, contype=tt.OBJECT, conaffinity=0)
+            target = self.handle if self.handle_set is None else self.handle_set
+            add_articulated(spec, target, acfg, contype=tt.OBJECT, conaffinity=0)
 
         self.mj_model, self.scene = tt.build_tabletop(
             add_target,
@@ -307,6 +379,9 @@ class ArticulatedSkillEnv(Env):
         if cfg.impl == "warp":
             self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)
         self._data0 = None if cfg.impl == "warp" else mjx.make_data(m, impl=cfg.impl)
+        if self.handle_set is not None:
+            self._init_multi(grasps)
+            return
         if cfg.grasp_check:
             keep = self._cached_grasp_check(np.asarray(grasps.pos), np.asarray(grasps.rot))
             grasps = grasps.take(keep)
@@ -319,6 +394,42 @@ class ArticulatedSkillEnv(Env):
         g_pos, g_rot = _pad_grasps(np.asarray(grasps.pos), np.asarray(grasps.rot), cfg.num_grasps)
         self._grasp_pos = jnp.asarray(g_pos, jnp.float32)
         self._grasp_rot = jnp.asarray(g_rot, jnp.float32)
+
+    def _init_multi(self, grasps) -> None:
+        """Per-handle tables (leading dim num_handles) replacing the single-handle constants."""
+        cfg, hs = self.config, self.handle_set
+        self._hlayout = HandleLayout.from_model(self.mj_model, hs.slots)
+        self._htable = hs.table()
+        self._keypoints = self._htable.keypoints
+        self._grip_centre = self._htable.grip_centre
+        if cfg.grasp_check:
+            hid = np.concatenate([np.full(len(g), i) for i, g in enumerate(grasps)]).astype(
+                np.int32
+            )
+            pos = np.concatenate([np.asarray(g.pos).reshape(-1, 3) for g in grasps])
+            rot = np.concatenate([np.asarray(g.rot).reshape(-1, 3, 3) for g in grasps])
+            ok = self._cached_grasp_check(pos, rot, hid)
+            grasps = [g.take(ok[hid == i]) for i, g in enumerate(grasps)]
+        self.grasps = grasps
+        self.has_grasps = np.array([len(g) > 0 for g in grasps])
+        if not self.has_grasps.any():
+            raise ValueError("num_handles: no handle of the set kept a pre-grasp")
+        g_n = cfg.num_grasps
+        pos, rot = [], []
+        for g in grasps:
+            if len(g):
+                p, r = _pad_grasps(np.asarray(g.pos), np.asarray(g.rot), g_n)
+            else:  # never drawn by reset (has_grasps); a far-away dummy
+                p, r = np.full((g_n, 3), 10.0), np.tile(np.eye(3), (g_n, 1, 1))
+            pos.append(p)
+            rot.append(r)
+        self._grasp_pos = jnp.asarray(np.stack(pos), jnp.float32)
+        self._grasp_rot = jnp.asarray(np.stack(rot), jnp.float32)
+
+    def handle_probs(self, usable: np.ndarray | None = None) -> np.ndarray:
+        """float [num_handles]: reset's handle distribution, uniform over usable handles."""
+        u = self.has_grasps if usable is None else usable
+        return u / u.sum()
 
     # ---------------------------------------------------------------- public bits
     def randomization_fn(self):
@@ -337,6 +448,23 @@ class ArticulatedSkillEnv(Env):
         return self.config.episode_length
 
     # ---------------------------------------------------------------- helpers
+    def _handle_id(self, data):
+        """int32 [] handle id of this world (multi-handle batch) or None."""
+        return None if self.handle_set is None else data.userdata[0].astype(jnp.int32)
+
+    def _world_model(self, data):
+        """This world's mjx.Model: its handle's slot rows swapped in (multi-handle)."""
+        hid = self._handle_id(data)
+        return (
+            self.mjx_model
+            if hid is None
+            else self._htable.apply(self.mjx_model, hid, self._hlayout)
+        )
+
+    @staticmethod
+    def _row(x, hid):
+        return x if hid is None else x[hid]
+
     def _make_data(self):
         if self._data0 is not None:
             return self._data0
@@ -366,7 +494,7 @@ class ArticulatedSkillEnv(Env):
                 self.gains,
             )
             ctrl = jnp.concatenate([tau, jnp.reshape(finger_target, (1,))])
-            return mjx.step(self.mjx_model, d.replace(ctrl=ctrl)), None
+            return mjx.step(self._world_model(d), d.replace(ctrl=ctrl)), None
 
         data, _ = jax.lax.scan(sub, data, (), self.config.n_substeps)
         return data
@@ -382,15 +510,21 @@ class ArticulatedSkillEnv(Env):
         b = self.ids.handle_body
         return data.xpos[b], data.xmat[b].reshape(3, 3)
 
-    def _grasps_world(self, h_pos, h_rot):
-        return h_pos + self._grasp_pos @ h_rot.T, jnp.einsum("ij,gjk->gik", h_rot, self._grasp_rot)
+    def _grasps_world(self, h_pos, h_rot, hid=None):
+        """Pre-grasp TCP poses in the world [G, 3], [G, 3, 3]; hid: the world's handle id
+        (required in the multi-handle batch)."""
+        if self.handle_set is not None and hid is None:
+            raise ValueError("num_handles: pass the world's handle id (self._handle_id(data))")
+        gp, gr = self._row(self._grasp_pos, hid), self._row(self._grasp_rot, hid)
+        return h_pos + gp @ h_rot.T, jnp.einsum("ij,gjk->gik", h_rot, gr)
 
     def _finger_gap(self, data) -> jax.Array:
         return jnp.sum(data.qpos[self._finger_qadr])
 
-    def _placed(self, root_pos, root_quat, q0):
+    def _placed(self, root_pos, root_quat, q0, handle_id=None):
         """Data with the asset placed (mocap root pose, joint q0) after kinematics, and the
-        handle's world pose: what start poses are expressed against."""
+        handle's world pose: what start poses are expressed against. handle_id: int32 []
+        (required in the multi-handle batch, stored in `userdata[0]`)."""
         qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32).at[self.ids.qadr].set(q0)
         qpos = qpos.at[self.kin.qpos_adr].set(self.q_home)
         data = self._make_data()
@@ -401,7 +535,12 @@ class ArticulatedSkillEnv(Env):
             mocap_pos=data.mocap_pos.at[self.ids.mocap].set(root_pos),
             mocap_quat=data.mocap_quat.at[self.ids.mocap].set(root_quat),
         )
-        data = mjx.kinematics(self.mjx_model, data)
+        if self.handle_set is not None:
+            if handle_id is None:
+                raise ValueError("num_handles: pass the world's handle id")
+            hid = jnp.asarray(handle_id, data.userdata.dtype)
+            data = data.replace(userdata=data.userdata.at[0].set(hid))
+        data = mjx.kinematics(self._world_model(data), data)
         return data, self._handle_pose(data)
 
     def _arm_at(self, data, tcp_pos, tcp_rot, fingers, q_seed=None, ik_iters: int = 60):
@@ -409,7 +548,7 @@ class ArticulatedSkillEnv(Env):
         seed = self.q_home if q_seed is None else q_seed
         q_arm, ik_err = self.kin.ik(seed, tcp_pos, tcp_rot, iters=ik_iters)
         qpos = data.qpos.at[self.kin.qpos_adr].set(q_arm).at[self._finger_qadr].set(fingers)
-        data = mjx.forward(self.mjx_model, data.replace(qpos=qpos))
+        data = mjx.forward(self._world_model(data), data.replace(qpos=qpos))
         return data, ik_err
 
     def sample_start_placement(self, key):
@@ -419,9 +558,18 @@ class ArticulatedSkillEnv(Env):
         return pos, quat
 
     # ---------------------------------------------------------------- grasp data
-    def _cached_grasp_check(self, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
-        """`scripted_grasp_success` over candidates (handle frame), memoised on disk."""
+    def _cached_grasp_check(
+        self, pos: np.ndarray, rot: np.ndarray, hid: np.ndarray | None = None
+    ) -> np.ndarray:
+        """`scripted_grasp_success` over candidates (handle frame; hid int32 [n]: their
+        handles in the multi-handle batch), memoised on disk."""
         cfg = self.config
+        if hid is None:
+            handles = [self.handle.name, self.handle.family, _part_signature(self.handle)]
+        else:
+            hs = self.handle_set
+            handles = [np.asarray(hid, np.int32), hs.slot_types]
+            handles += [(h.name, h.family, _part_signature(h)) for h in hs.assets]
         path = (
             _hash_file(
                 "handle_grasp_checks",
@@ -429,17 +577,7 @@ class ArticulatedSkillEnv(Env):
                     np.frombuffer(model_fingerprint(self.mj_model), np.uint8),
                     np.asarray(pos, np.float32),
                     np.asarray(rot, np.float32),
-                    self.handle.name,
-                    self.handle.family,
-                    [
-                        (
-                            p.type,
-                            np.round(p.size, 6).tolist(),
-                            np.round(p.pos, 6).tolist(),
-                            np.round(p.quat, 6).tolist(),
-                        )
-                        for p in self.handle.parts
-                    ],
+                    *handles,
                     self.scene.source.name,
                     cfg.asset,
                     cfg.ctrl_dt,
@@ -466,10 +604,14 @@ class ArticulatedSkillEnv(Env):
             ok = np.load(path, allow_pickle=False)
             if ok.shape == (len(pos),):
                 return ok
-        check = jax.jit(jax.vmap(self.scripted_grasp_success))
-        ok = np.asarray(check(jnp.asarray(pos, jnp.float32), jnp.asarray(rot, jnp.float32))).astype(
-            bool
-        )
+        if hid is None:
+            check = jax.jit(jax.vmap(self.scripted_grasp_success))
+            ok = np.asarray(
+                check(jnp.asarray(pos, jnp.float32), jnp.asarray(rot, jnp.float32))
+            ).astype(bool)
+        else:
+            check = jax.jit(jax.vmap(self.scripted_grasp_success))
+            ok = _chunked(check, (pos, rot, hid)).astype(bool)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         tmp = f"{path}.tmp{os.getpid()}.npy"
         np.save(tmp, ok)
@@ -496,13 +638,16 @@ class ArticulatedSkillEnv(Env):
         data, _ = jax.lax.scan(scripted, data, steps)
         return data
 
-    def scripted_grasp_success(self, grasp_pos: jax.Array, grasp_rot: jax.Array) -> jax.Array:
+    def scripted_grasp_success(
+        self, grasp_pos: jax.Array, grasp_rot: jax.Array, handle_id: jax.Array | None = None
+    ) -> jax.Array:
         """Does closing at this pre-grasp (handle frame, [3] and [3,3]) and pulling 3 cm hold
         the handle? Nominal asset straight ahead at 0.70 m, handle 0.40 m high, closed.
-        Unbatched; `vmap` it over candidates. Returns bool []."""
+        Unbatched; `vmap` it over candidates. handle_id: int32 [] (multi-handle batch).
+        Returns bool []."""
         root_pos = jnp.array([0.70, 0.0, 0.40])
         root_quat = jnp.array([0.0, 0.0, 0.0, 1.0])
-        data, (hp, hr) = self._placed(root_pos, root_quat, 0.0)
+        data, (hp, hr) = self._placed(root_pos, root_quat, 0.0, handle_id)
         data, ik_err = self._arm_at(
             data, hp + hr @ grasp_pos, hr @ grasp_rot, jnp.full((2,), FINGER_MAX)
         )
@@ -518,7 +663,7 @@ class ArticulatedSkillEnv(Env):
     def _obs_common(self, data, tcp):
         p, r, _, vel = tcp
         hp, hr = self._handle_pose(data)
-        kp = hp + self._keypoints @ hr.T
+        kp = hp + self._row(self._keypoints, self._handle_id(data)) @ hr.T
         return [
             p,
             mat_to_quat(r),
@@ -559,18 +704,33 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         root_pos, root_quat = self.sample_start_placement(k[1])
         lo, hi = self._joint_range()[0], self._joint_range()[1]
         q0 = lo + (hi - lo) * jax.random.uniform(k[2], (), maxval=cfg.init_joint_ratio)
-        offset_h, aim_h, noise = start_offset(cfg, self._grip_centre, self._keypoints, k[3])
+        hid = None
+        if self.handle_set is not None:  # own key: the single-handle stream is unchanged
+            p = jnp.asarray(self.handle_probs(), jnp.float32)
+            hid = jax.random.choice(jax.random.fold_in(key, 1), len(p), p=p)
+        centre, kps = self._row(self._grip_centre, hid), self._row(self._keypoints, hid)
+        offset_h, aim_h, noise = start_offset(cfg, centre, kps, k[3])
         roll = jax.random.uniform(k[4], (), minval=-jnp.pi, maxval=jnp.pi)
-        return self.compose(k[0], root_pos, root_quat, q0, offset_h, roll, aim_h, noise)
+        return self.compose(k[0], root_pos, root_quat, q0, offset_h, roll, aim_h, noise, hid)
 
     def compose(
-        self, rng, root_pos, root_quat, q0, offset_h, roll, aim_h=None, rot_noise=None
+        self,
+        rng,
+        root_pos,
+        root_quat,
+        q0,
+        offset_h,
+        roll,
+        aim_h=None,
+        rot_noise=None,
+        handle_id=None,
     ) -> State:
         """Initial state: asset root pose (world), joint `q0`, TCP at handle grip centre +
         `offset_h` ([3], handle frame, m) pointing at `aim_h` (handle frame; default the grip
-        centre) with `roll` (rad), then rotated by `rot_noise` ([3, 3], world; default none)."""
-        data, (hp, hr) = self._placed(root_pos, root_quat, q0)
-        centre = hp + hr @ self._grip_centre
+        centre) with `roll` (rad), then rotated by `rot_noise` ([3, 3], world; default none).
+        handle_id: int32 [] handle of the multi-handle batch (required there, else unused)."""
+        data, (hp, hr) = self._placed(root_pos, root_quat, q0, handle_id)
+        centre = hp + hr @ self._row(self._grip_centre, handle_id)
         tcp_pos = centre + hr @ offset_h
         aim = centre if aim_h is None else hp + hr @ aim_h
         tcp_rot = _look_at(aim - tcp_pos, roll)
@@ -602,7 +762,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
 
     def _reward_terms(self, data, info, tcp_pos, tcp_rot):
         hp, hr = self._handle_pose(data)
-        gp, gr = self._grasps_world(hp, hr)
+        gp, gr = self._grasps_world(hp, hr, self._handle_id(data))
         span = jnp.maximum(self._joint_range()[1] - self._joint_range()[0], 1e-6)
         return {
             "grasp_keypoint": _reward_grasp_keypoint(tcp_pos, tcp_rot, gp, gr),

@@ -10,6 +10,13 @@ from envs_mjx.assets.articulated.cabinets import (
     sample_placement,
     sample_world_params,
 )
+from envs_mjx.assets.articulated.handle_set import (
+    HandleLayout,
+    HandleSet,
+    HandleTable,
+    build_handle_set,
+    make_handle_set,
+)
 from envs_mjx.assets.articulated.handles import (
     HANDLE_FAMILIES,
     HandleAsset,
@@ -22,9 +29,14 @@ __all__ = [
     "ArticulatedConfig",
     "ArticulatedIds",
     "HandleAsset",
+    "HandleLayout",
+    "HandleSet",
+    "HandleTable",
     "add_articulated",
     "articulated_ids",
+    "build_handle_set",
     "make_handle",
+    "make_handle_set",
     "make_randomization_fn",
     "sample_handle_grasps",
     "sample_placement",

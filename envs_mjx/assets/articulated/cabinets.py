@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs_mjx.assets.articulated.handle_set import HandleSet, add_handle_slots
 from envs_mjx.assets.articulated.handles import HandleAsset
 from envs_mjx.core.config import ConfigError, field, validate
 
@@ -175,15 +176,22 @@ def _panel_layout(cfg: ArticulatedConfig, w, h, side):
 
 def add_articulated(
     spec: mujoco.MjSpec,
-    handle: HandleAsset,
+    handle: HandleAsset | HandleSet,
     cfg: ArticulatedConfig,
     contype: int,
     conaffinity: int,
     root_pos=(0.7, 0.0, 0.4),
     root_quat=(0.0, 0.0, 0.0, 1.0),
 ) -> None:
-    """Adds the nominal door/drawer (mean sizes, hinge on +y) with `handle` to `spec`."""
+    """Adds the nominal door/drawer (mean sizes, hinge on +y) with `handle` to `spec`.
+
+    A `HandleSet` gives the handle body its typed slot geoms (filled with handle 0; see
+    `handle_set`) and reserves `userdata[0]` for the world's handle id."""
     cfg = validate(cfg)
+    handles = handle if isinstance(handle, HandleSet) else None
+    if handles is not None:
+        handle = handles.assets[0]
+        spec.nuserdata = max(spec.nuserdata, 1)
     w, h = _nominal(cfg)
     body_pos, gpos, half, hpos, mass, inertia = _panel_layout(cfg, w, h, 1.0)
     root = spec.worldbody.add_body(
@@ -230,7 +238,9 @@ def add_articulated(
     hb.explicitinertial = True
     hb.mass, hb.ipos = float(handle.mass), np.asarray(handle.grip_centre).tolist()
     hb.inertia = [1e-5, 1e-5, 1e-5]
-    for i, p in enumerate(handle.parts):
+    if handles is not None:
+        add_handle_slots(hb, handle, handles.slot_types, contype, conaffinity)
+    for i, p in enumerate(handle.parts if handles is None else ()):
         if p.type not in _GEOM:
             raise ValueError(f"handle: part type {p.type!r} is not an MJX primitive")
         hb.add_geom(

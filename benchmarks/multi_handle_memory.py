@@ -83,7 +83,8 @@ def run(n: int, a) -> dict:
     t0 = time.time()
     step = jax.jit(benv.step).lower(s, act).compile()
     t_compile = time.time() - t0
-    s = jax.block_until_ready(step(s, act))  # warm-up
+    for _ in range(3):  # warm-up: the first calls after compiling run several times slower
+        s = jax.block_until_ready(step(s, act))
     t0 = time.time()
     for i in range(a.steps):
         u = jax.random.uniform(jax.random.PRNGKey(i), act.shape, minval=-1, maxval=1)

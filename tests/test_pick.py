@@ -239,10 +239,12 @@ def test_warp_grasp_check_agrees_with_mjx_jax(pick_env, tmp_path, monkeypatch):
                         num_obstacles=cfg.num_obstacles, obstacle_prob=cfg.obstacle_prob,
                         grasp_candidates=cfg.grasp_candidates, impl="warp",
                         naconmax=8)  # fmt: skip
-    pos = np.asarray(pick_env.grasps.pos[:4], np.float32)
-    rot = np.asarray(pick_env.grasps.rot[:4], np.float32)
+    # 8 candidates: a borderline grasp can flip with the vmap width (XLA's CPU numerics), so
+    # the case asks for kept and rejected ones on jax and agreement on 6 of 8, not all.
+    pos = np.asarray(pick_env.grasps.pos[:8], np.float32)
+    rot = np.asarray(pick_env.grasps.rot[:8], np.float32)
     ok_jax = pick_env._cached_grasp_check(pos, rot)
     ok_warp = env._cached_grasp_check(pos, rot)
-    assert ok_jax.sum() >= 3  # the case discriminates: these grasps do lift on jax
-    assert (ok_warp == ok_jax).sum() >= 3, (ok_warp, ok_jax)
+    assert 3 <= ok_jax.sum() <= 6, ok_jax  # the case discriminates: some lift, some do not
+    assert (ok_warp == ok_jax).sum() >= 6, (ok_warp, ok_jax)
     assert env._data_kwargs["naconmax"] == 8  # the training buffer is restored

@@ -9,9 +9,10 @@ open/close start states), bytes per handle, how many distinct handles the batch 
 device's in-use/peak memory when the backend exposes `memory_stats()` (GPU), the compiled
 step's temp/argument sizes, construction/compile times and the per-step wall time.
 `--baseline` adds the single-handle env (N = 0) first, in the same process, so the step-time
-ratio is measured on the same machine and run. The scripted grasp check (`--grasp-check`)
-is off by default: it simulates 80 control steps per candidate (see the report numbers) and
-is not what this benchmark measures. Writes JSON atomically.
+ratio is measured on the same machine and run; steps are timed as one jitted `lax.scan` of
+`--steps` steps after two warm-up calls, and `program` is that scan's memory analysis. The
+scripted grasp check (`--grasp-check`) is off by default: it simulates 80 control steps per
+candidate (see the report numbers) and is not what this benchmark measures. Writes JSON atomically.
 
     python benchmarks/multi_handle_memory.py --handles 100,500,1000 --worlds 4096 --steps 20 \\
         --baseline --out benchmarks/results/$(date +%F)_multi_handle_memory_h100.json
@@ -27,7 +28,6 @@ import os
 import time
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -79,17 +79,22 @@ def run(n: int, a) -> dict:
     t0 = time.time()
     s = jax.block_until_ready(jax.jit(benv.reset)(keys))
     t_reset = time.time() - t0
-    act = jnp.zeros((a.worlds, env.action_size))
+    shape = (a.worlds, env.action_size)
+
+    def rollout(s, ks):  # `steps` env steps under uniform random actions, one program
+        def body(s, k):
+            return benv.step(s, jax.random.uniform(k, shape, minval=-1, maxval=1)), None
+
+        return jax.lax.scan(body, s, ks)[0]
+
+    ks = jax.random.split(jax.random.PRNGKey(a.seed + 1), max(a.steps, 1))
     t0 = time.time()
-    step = jax.jit(benv.step).lower(s, act).compile()
+    step = jax.jit(rollout).lower(s, ks).compile()
     t_compile = time.time() - t0
-    for _ in range(3):  # warm-up: the first calls after compiling run several times slower
-        s = jax.block_until_ready(step(s, act))
+    for _ in range(2):  # warm-up twice (a jitted program can run slower on its first calls)
+        s = jax.block_until_ready(step(s, ks))
     t0 = time.time()
-    for i in range(a.steps):
-        u = jax.random.uniform(jax.random.PRNGKey(i), act.shape, minval=-1, maxval=1)
-        s = step(s, u)
-    jax.block_until_ready(s)
+    s = jax.block_until_ready(step(s, ks))
     t_step = (time.time() - t0) / max(a.steps, 1)
     out.update(
         distinct_handles_in_batch=int(len(np.unique(np.asarray(s.data.userdata[:, 0]))))

@@ -16,7 +16,9 @@ import envs_mjx
 from envs_mjx.assets.articulated import (
     ArticulatedConfig,
     HandleLayout,
+    HandleSet,
     add_articulated,
+    add_articulated_set,
     make_handle_set,
 )
 from envs_mjx.assets.articulated.handle_set import PARK_POS
@@ -61,7 +63,8 @@ def test_slots_hold_each_handles_parts_and_park_the_rest(hset):
 def _door_scene(handle, probe: bool = False):
     spec = mujoco.MjSpec()
     spec.add_material(name="unused")  # mjx.ray indexes mat_rgba, which must not be empty
-    add_articulated(spec, handle, ArticulatedConfig(kind="door"), contype=1, conaffinity=1)
+    add = add_articulated_set if isinstance(handle, HandleSet) else add_articulated
+    add(spec, handle, ArticulatedConfig(kind="door"), contype=1, conaffinity=1)
     if probe:
         b = spec.worldbody.add_body(name="probe", mocap=True, pos=[0.3, 0.0, 0.4])
         b.add_geom(name="probe", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.003, 0, 0])

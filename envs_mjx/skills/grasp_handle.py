@@ -38,6 +38,7 @@ from envs_mjx.assets.articulated import (
     ArticulatedConfig,
     HandleLayout,
     add_articulated,
+    add_articulated_set,
     articulated_ids,
     make_handle,
     make_handle_set,
@@ -347,8 +348,10 @@ class ArticulatedSkillEnv(Env):
             raise ValueError(f"handle_family: no antipodal grasp found on {self.handle.name!r}")
 
         def add_target(spec):
-            target = self.handle if self.handle_set is None else self.handle_set
-            add_articulated(spec, target, acfg, contype=tt.OBJECT, conaffinity=0)
+            if self.handle_set is None:
+                add_articulated(spec, self.handle, acfg, contype=tt.OBJECT, conaffinity=0)
+            else:
+                add_articulated_set(spec, self.handle_set, acfg, contype=tt.OBJECT, conaffinity=0)
 
         self.mj_model, self.scene = tt.build_tabletop(
             add_target,

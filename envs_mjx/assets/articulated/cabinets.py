@@ -176,22 +176,56 @@ def _panel_layout(cfg: ArticulatedConfig, w, h, side):
 
 def add_articulated(
     spec: mujoco.MjSpec,
-    handle: HandleAsset | HandleSet,
+    handle: HandleAsset,
     cfg: ArticulatedConfig,
     contype: int,
     conaffinity: int,
     root_pos=(0.7, 0.0, 0.4),
     root_quat=(0.0, 0.0, 0.0, 1.0),
 ) -> None:
-    """Adds the nominal door/drawer (mean sizes, hinge on +y) with `handle` to `spec`.
+    """Adds the nominal door/drawer (mean sizes, hinge on +y) with `handle` to `spec`."""
+    hb = _add_panel(spec, handle, cfg, contype, conaffinity, root_pos, root_quat)
+    for i, p in enumerate(handle.parts):
+        if p.type not in _GEOM:
+            raise ValueError(f"handle: part type {p.type!r} is not an MJX primitive")
+        hb.add_geom(
+            name=f"handle_geom{i}",
+            type=_GEOM[p.type],
+            size=list(p.size),
+            pos=list(p.pos),
+            quat=list(p.quat),
+            contype=contype,
+            conaffinity=conaffinity,
+            rgba=[0.6, 0.1, 0.0, 1.0],
+            condim=3,
+            friction=[1.0, 0.005, 0.0001],
+        )
+    hb.add_site(name="handle_site", pos=[0, 0, 0], size=[0.004, 0, 0])
 
-    A `HandleSet` gives the handle body its typed slot geoms (filled with handle 0; see
-    `handle_set`) and reserves `userdata[0]` for the world's handle id."""
+
+def add_articulated_set(
+    spec: mujoco.MjSpec,
+    handles: HandleSet,
+    cfg: ArticulatedConfig,
+    contype: int,
+    conaffinity: int,
+    root_pos=(0.7, 0.0, 0.4),
+    root_quat=(0.0, 0.0, 0.0, 1.0),
+) -> None:
+    """`add_articulated` for a multi-handle batch: the handle body gets the set's typed slot
+    geoms (filled with handle 0; see `handle_set`) and `userdata[0]` is reserved for the
+    world's handle id."""
+    spec.nuserdata = max(spec.nuserdata, 1)
+    handle = handles.assets[0]
+    hb = _add_panel(spec, handle, cfg, contype, conaffinity, root_pos, root_quat)
+    add_handle_slots(hb, handle, handles.slot_types, contype, conaffinity)
+    hb.add_site(name="handle_site", pos=[0, 0, 0], size=[0.004, 0, 0])
+
+
+def _add_panel(spec, handle, cfg, contype, conaffinity, root_pos, root_quat):
+    """The mocap root, the jointed panel and the (empty) handle body; returns the handle
+    body."""
     cfg = validate(cfg)
-    handles = handle if isinstance(handle, HandleSet) else None
-    if handles is not None:
-        handle = handles.assets[0]
-        spec.nuserdata = max(spec.nuserdata, 1)
     w, h = _nominal(cfg)
     body_pos, gpos, half, hpos, mass, inertia = _panel_layout(cfg, w, h, 1.0)
     root = spec.worldbody.add_body(
@@ -238,24 +272,7 @@ def add_articulated(
     hb.explicitinertial = True
     hb.mass, hb.ipos = float(handle.mass), np.asarray(handle.grip_centre).tolist()
     hb.inertia = [1e-5, 1e-5, 1e-5]
-    if handles is not None:
-        add_handle_slots(hb, handle, handles.slot_types, contype, conaffinity)
-    for i, p in enumerate(handle.parts if handles is None else ()):
-        if p.type not in _GEOM:
-            raise ValueError(f"handle: part type {p.type!r} is not an MJX primitive")
-        hb.add_geom(
-            name=f"handle_geom{i}",
-            type=_GEOM[p.type],
-            size=list(p.size),
-            pos=list(p.pos),
-            quat=list(p.quat),
-            contype=contype,
-            conaffinity=conaffinity,
-            rgba=[0.6, 0.1, 0.0, 1.0],
-            condim=3,
-            friction=[1.0, 0.005, 0.0001],
-        )
-    hb.add_site(name="handle_site", pos=[0, 0, 0], size=[0.004, 0, 0])
+    return hb
 
 
 def articulated_ids(m: mujoco.MjModel) -> ArticulatedIds:

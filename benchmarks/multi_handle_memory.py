@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import jax
@@ -32,6 +31,7 @@ import mujoco
 import numpy as np
 
 import envs_mjx
+from genjax.atomic import write_json
 
 
 def _mem() -> dict:
@@ -155,11 +155,7 @@ def main(argv=None) -> int:
         "args": vars(a),
         "results": rows,
     }
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    tmp = f"{a.out}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(rec, f, indent=2)
-    os.replace(tmp, a.out)
+    write_json(a.out, rec)
     return 0
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import jax
@@ -26,6 +25,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs_mjx.assets import multi
+from genjax.atomic import write_json
 
 
 def _scene(objset: multi.ObjectSet, timestep: float):
@@ -129,11 +129,7 @@ def main(argv=None) -> int:
         "mujoco": mujoco.__version__,
         "results": rows,
     }
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    tmp = f"{a.out}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(rec, f, indent=2)
-    os.replace(tmp, a.out)
+    write_json(a.out, rec)
     return 0
 
 

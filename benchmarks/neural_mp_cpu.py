@@ -17,6 +17,7 @@ import jax
 import numpy as np
 
 from envs_mjx.assets.scenes import generate_scene, sample_problems
+from genjax.atomic import write_json
 from genjax.planning import (
     CheckerConfig,
     CollisionChecker,
@@ -78,7 +79,11 @@ def main() -> None:
         for p in problems:
             held = None
             if p.in_hand and p.in_hand.get("type") == "box":
-                held = (p.in_hand["position"], p.in_hand["quaternion_wxyz"], p.in_hand["half_extents"])
+                held = (
+                    p.in_hand["position"],
+                    p.in_hand["quaternion_wxyz"],
+                    p.in_hand["half_extents"],
+                )
             ck = CollisionChecker(_obstacles(p), CheckerConfig(), held_box=held)
             res = plan(ck, np.asarray(p.start), np.asarray(p.goal), cfg)
             good = False
@@ -92,7 +97,10 @@ def main() -> None:
             by_type.setdefault(kind, []).append(int(good))
         cpu = time.process_time() - cpu0
         rows[name] = {
-            "problems": len(problems), "accepted_smoothed": ok, "exact": exact, "relabelled": relab,
+            "problems": len(problems),
+            "accepted_smoothed": ok,
+            "exact": exact,
+            "relabelled": relab,
             "cpu_s_total": round(cpu, 1),
             "cpu_s_per_accepted": round(cpu / ok, 1) if ok else None,
             "success_by_type": {k: f"{sum(v)}/{len(v)}" for k, v in by_type.items()},
@@ -108,15 +116,14 @@ def main() -> None:
         "scene_generation_s": round(scene_s, 3),
         "problem_sampling_s_per_problem": round(sample_s, 3),
         "sphere_checks_per_s_batched_4096": round(checks_per_s),
-        "obstacles_per_problem_mean": round(float(np.mean([len(p.obstacles) for p in problems])), 1),
+        "obstacles_per_problem_mean": round(
+            float(np.mean([len(p.obstacles) for p in problems])), 1
+        ),
         "planners": rows,
     }
     print(json.dumps(out), flush=True)
     if args.json:
-        tmp = args.json + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(tmp, args.json)
+        write_json(args.json, out, indent=1)
 
 
 if __name__ == "__main__":

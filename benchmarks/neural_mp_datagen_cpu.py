@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from envs_mjx.assets.scenes import generate_scene, sample_problems
+from genjax.atomic import write_json
 from genjax.datagen import read_dataset, read_manifest
 from genjax.planning import CheckerConfig, CollisionChecker, Obstacles
 
@@ -125,10 +126,7 @@ def main() -> None:
         out.update(json.loads(args.extra))
     print(json.dumps(out, indent=1), flush=True)
     if args.json:
-        tmp = args.json + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(tmp, args.json)
+        write_json(args.json, out, indent=1)
 
 
 if __name__ == "__main__":

@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
 import platform
 import time
 
@@ -27,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from genjax.atomic import write_json
 from genjax.neural_mp.model import PolicyConfig, count_params, init_params, small_config
 from genjax.neural_mp.points import sample_shape_points
 from genjax.neural_mp.rollout import NeuralMPPlanner, TTOConfig
@@ -221,10 +220,7 @@ def main() -> int:
 
     def write():
         if args.json:
-            tmp = f"{args.json}.tmp{os.getpid()}"
-            with open(tmp, "w") as f:
-                json.dump(out, f, indent=2)
-            os.replace(tmp, args.json)
+            write_json(args.json, out)
 
     out["tto"] = bench_tto(cfg, params, tto, kind, args.repeats or (2 if small else 5))
     write()  # partial results survive a lost machine

@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
+
+from genjax.atomic import write_json
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -127,10 +128,7 @@ def main(argv=None) -> int:
         if not a.json:
             return
         doc = dict(out, tasks=out["tasks"] + ([partial] if partial else []))
-        tmp = f"{a.json}.tmp{os.getpid()}"
-        with open(tmp, "w") as f:
-            json.dump(doc, f, indent=2, default=str)
-        os.replace(tmp, a.json)
+        write_json(a.json, doc)
 
     for task in a.tasks.split(","):
         preset = EXPERIMENTS[task].presets()["small" if a.small else "full"]

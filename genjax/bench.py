@@ -8,8 +8,6 @@ on its second call). Reports reset and rollout compile times and steady-state en
 
 from __future__ import annotations
 
-import json
-import os
 import platform
 import time
 from typing import Any
@@ -17,9 +15,16 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from genjax import atomic
+
 
 def bench_env(
-    name: str, num_envs: int, steps: int, repeats: int = 3, seed: int = 0, env: Any = None,
+    name: str,
+    num_envs: int,
+    steps: int,
+    repeats: int = 3,
+    seed: int = 0,
+    env: Any = None,
     **overrides: Any,
 ) -> dict[str, Any]:
     """Returns a JSON-ready dict of timings for env `name` at `num_envs` worlds (pass a
@@ -83,9 +88,5 @@ def bench_env(
 
 
 def write_json(result: dict, path: str) -> None:
-    """Atomic JSON write (temp file + rename)."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(result, f, indent=1)
-    os.replace(tmp, path)
+    """Atomic JSON write (`genjax.atomic`)."""
+    atomic.write_json(path, result, indent=1)

@@ -21,6 +21,8 @@ import sys
 import time
 from typing import Any
 
+from genjax import atomic
+
 
 def _split_field_flags(
     argv: list[str], groups: tuple[str, ...] = ("env", "ppo")
@@ -149,13 +151,6 @@ def plot_curve(records: list[dict], path: str) -> None:
     os.replace(tmp, path)
 
 
-def _write_json_atomic(path: str, obj: Any) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, default=str)
-    os.replace(tmp, path)
-
-
 #: Per-invocation budgets and reporting: a resumed run may change these (and only these).
 RESUME_MAY_DIFFER = frozenset({"num_updates", "eval_every", "checkpoint_every",
                                "updates_per_call", "max_seconds", "num_eval_episodes",
@@ -276,7 +271,7 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     if args.resume and os.path.exists(cfg_path):
         with open(cfg_path) as f:
             check_resume(record, json.load(f), args.out)
-    _write_json_atomic(cfg_path, record)
+    atomic.write_json(cfg_path, record)
 
     print(
         f"[genjax] training {args.skill} preset={preset} envs={ppo_cfg.num_envs} "
@@ -332,7 +327,7 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
             f"success_rate={b.get('eval/success_rate', float('nan')):.3f}",
             flush=True,
         )
-    _write_json_atomic(os.path.join(args.out, "eval.json"), summary)
+    atomic.write_json(os.path.join(args.out, "eval.json"), summary)
     if not args.no_export:
         _export(args.out, os.path.join(args.out, "export"), result=result, env=env)
     return 0

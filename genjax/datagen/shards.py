@@ -53,6 +53,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from genjax import atomic
+
 FORMAT, VERSION = "genjax-neural-mp-shards", 1
 MANIFEST = "manifest.json"
 _STR = h5py.string_dtype()
@@ -68,19 +70,7 @@ def _fsync_dir(path: Path) -> None:
 
 def write_json_atomic(path: str | Path, obj) -> None:
     """JSON to `path` via a temp file in the same directory, fsync and os.replace."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        _fsync_dir(path.parent)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic.write_json(path, obj, indent=1)
 
 
 def read_manifest(directory: str | Path) -> dict | None:

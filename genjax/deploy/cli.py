@@ -14,8 +14,9 @@ the default set here) or `MUJOCO_GL=osmesa` (Debian's libosmesa6).
 from __future__ import annotations
 
 import argparse
-import json
 import os
+
+from genjax.atomic import write_json
 
 
 def replay_main(argv: list[str]) -> int:
@@ -89,10 +90,7 @@ def replay_main(argv: list[str]) -> int:
     if a.video:
         print(f"video: {a.video}")
     if a.json:
-        tmp = f"{a.json}.tmp{os.getpid()}"
-        with open(tmp, "w") as f:
-            json.dump({"task": a.task, **res.as_dict()}, f, indent=2)
-        os.replace(tmp, a.json)
+        write_json(a.json, {"task": a.task, **res.as_dict()})
     return 0
 
 

@@ -71,7 +71,8 @@ def _distill(args, env_over: dict, dag_over: dict) -> int:
     from envs_mjx.core.config import ConfigError, apply_overrides, from_dict, to_dict
     from envs_mjx.sensors import StudentObsWrapper
     from experiments.manipgen import distill as exp
-    from genjax.cli import _RunLogger, _write_json_atomic
+    from genjax.atomic import write_json
+    from genjax.cli import _RunLogger
     from genjax.imitation.dagger import (
         Dagger,
         DaggerConfig,
@@ -117,7 +118,7 @@ def _distill(args, env_over: dict, dag_over: dict) -> int:
                 continue
             if json.loads(json.dumps(v)) != old.get("dagger", {}).get(k, v):
                 raise ConfigError(f"{k}: differs from the run being resumed in {args.out}")
-    _write_json_atomic(cfg_path, record)
+    write_json(cfg_path, record)
 
     d = Dagger(groups, cfg)
     total = cfg.iterations * d.n_collect * d.horizon
@@ -147,7 +148,7 @@ def _distill(args, env_over: dict, dag_over: dict) -> int:
         "env_steps": res.metrics.get("env_steps", 0.0),  # a max_seconds stop runs fewer
         **ev,
     }
-    _write_json_atomic(os.path.join(args.out, "eval.json"), summary)
+    write_json(os.path.join(args.out, "eval.json"), summary)
     print(
         f"[genjax] student success={ev.get('eval/student_success', float('nan')):.3f} "
         f"teacher success={ev.get('eval/teacher_success', float('nan')):.3f}",

@@ -35,6 +35,7 @@ from envs_mjx.core.env import Env
 from envs_mjx.core.wrappers import EpisodeWrapper, VmapWrapper
 from envs_mjx.sensors.camera import CameraConfig
 from envs_mjx.sensors.student import student_image
+from genjax.atomic import write_bytes
 from genjax.augment import AugmentConfig, augment_batch, center_crop
 from genjax.imitation import buffer as rb
 from genjax.nets.resnet import ResNetConfig, VisuomotorPolicy
@@ -637,7 +638,7 @@ def export_student(
         except Exception:  # noqa: BLE001 - no CUDA lowering in this jaxlib
             continue
     if exported is not None:
-        _atomic_bytes(os.path.join(out_dir, STUDENT_EXPORT), bytes(exported.serialize()))
+        write_bytes(os.path.join(out_dir, STUDENT_EXPORT), bytes(exported.serialize()))
     tmp = os.path.join(out_dir, STUDENT_WEIGHTS + ".tmp")
     save_file(_flat_params(params), tmp)
     os.replace(tmp, os.path.join(out_dir, STUDENT_WEIGHTS))
@@ -652,15 +653,8 @@ def export_student(
         "platforms": list(used),
         "metadata": metadata or {},
     }
-    _atomic_bytes(os.path.join(out_dir, STUDENT_CONFIG), json.dumps(record, indent=2).encode())
+    write_bytes(os.path.join(out_dir, STUDENT_CONFIG), json.dumps(record, indent=2).encode())
     return out_dir
-
-
-def _atomic_bytes(path: str, blob: bytes) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        f.write(blob)
-    os.replace(tmp, path)
 
 
 def load_student(directory: str, prefer: str = "exported") -> Callable[[Any, Any], jax.Array]:

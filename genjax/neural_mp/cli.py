@@ -16,6 +16,7 @@ import sys
 import time
 
 from envs_mjx.core.config import ConfigError, apply_overrides, help_lines, to_dict
+from genjax.atomic import write_json
 
 
 def _split(
@@ -49,13 +50,6 @@ def _fields(title: str, cls: type, prefix: str) -> str:
     for name, doc, default in help_lines(cls):
         lines.append(f"  --{prefix}.{name:<24} {doc} (default: {default})")
     return "\n".join(lines)
-
-
-def _write_json_atomic(path: str, obj) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, default=str)
-    os.replace(tmp, path)
 
 
 class _Logger:
@@ -160,7 +154,7 @@ def _train(args, cfg) -> int:
                 and old.get(k, v) != v
             ):
                 raise ConfigError(f"{k}: differs from the run being resumed in {args.out}")
-    _write_json_atomic(cfg_path, record)
+    write_json(cfg_path, record)
     source = ShardSource.from_directory(args.data)
     print(
         f"[train-mp] {source.num_shards} shards, {cfg.num_steps} steps, batch {cfg.batch_size}, "
@@ -179,7 +173,7 @@ def _train(args, cfg) -> int:
         )
     finally:
         log.close()
-    _write_json_atomic(os.path.join(args.out, "eval.json"), result.metrics)
+    write_json(os.path.join(args.out, "eval.json"), result.metrics)
     if not args.no_export:
         path = export_policy(
             os.path.join(args.out, "export"),
@@ -252,9 +246,7 @@ def eval_main(argv: list[str]) -> int:
         problems, planner, args.budget, cfg, args.out, args.planner, base_dir, progress
     )
     report["tto"] = dataclasses.asdict(tto)
-    from genjax.neural_mp.evaluate import _write_json_atomic as write
-
-    write(args.out, report)
+    write_json(args.out, report, indent=1)
     a = report["aggregate"]
     print(
         json.dumps(

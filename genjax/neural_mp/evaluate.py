@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 from envs_mjx.assets.scenes.problems import CollisionChecker as MjChecker
 from envs_mjx.assets.scenes.problems import Problem
 from envs_mjx.core.config import ConfigError, field, to_dict, validate
+from genjax.atomic import write_json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -265,17 +265,6 @@ def aggregate(results: list[dict]) -> dict:
     }
 
 
-def _write_json_atomic(path: str | Path, obj) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def run_evaluation(
     problems: Sequence[Problem],
     planner: PlanFn,
@@ -334,7 +323,7 @@ def run_evaluation(
         results.append(r)
         report["aggregate"] = aggregate(results)
         if out is not None:
-            _write_json_atomic(out, report)
+            write_json(out, report, indent=1)
         if progress is not None:
             progress(i, r)
     return report

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs_mjx.core.config import from_dict, to_dict
+from genjax.atomic import write_bytes
 from genjax.neural_mp.model import NeuralMP, PolicyConfig
 
 FORMAT_VERSION = 1
@@ -90,7 +91,7 @@ def export_policy(
         except Exception:  # noqa: BLE001 - e.g. no CUDA lowering in this jaxlib
             continue
     if blob is not None:
-        _atomic_bytes(os.path.join(out_dir, EXPORTED_FILE), bytes(blob))
+        write_bytes(os.path.join(out_dir, EXPORTED_FILE), bytes(blob))
     tmp = os.path.join(out_dir, f".{WEIGHTS_FILE}.tmp{os.getpid()}")
     save_file(_flat(params), tmp)
     os.replace(tmp, os.path.join(out_dir, WEIGHTS_FILE))
@@ -105,15 +106,8 @@ def export_policy(
         "jax": jax.__version__,
         "metadata": metadata or {},
     }
-    _atomic_bytes(os.path.join(out_dir, CONFIG_FILE), json.dumps(meta, indent=2).encode())
+    write_bytes(os.path.join(out_dir, CONFIG_FILE), json.dumps(meta, indent=2).encode())
     return out_dir
-
-
-def _atomic_bytes(path: str, data: bytes) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
 
 
 def load_policy(path: str) -> tuple[dict, PolicyConfig, str]:

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
+
+from genjax.atomic import write_bytes
 
 
 def main(argv: list[str]) -> int:
@@ -59,10 +60,7 @@ def main(argv: list[str]) -> int:
             p.error(str(e))
         text = json.dumps(out)
         if a.json:
-            tmp = f"{a.json}.tmp{os.getpid()}"
-            with open(tmp, "w") as f:
-                f.write(text)
-            os.replace(tmp, a.json)
+            write_bytes(a.json, text.encode())
         print(text)
         return 0
     if a.task != "tabletop-pick-place":

@@ -227,6 +227,7 @@ def test_warp_backend_matches_mjx_jax(pick_env, rollout):
     np.testing.assert_allclose(w.reward, j.reward, atol=1e-4)
 
 
+@pytest.mark.slow  # ~4 min on a cold 2-core CI machine (warp's LLVM kernel compile)
 def test_warp_grasp_check_agrees_with_mjx_jax(pick_env, tmp_path, monkeypatch):
     """The grasp check under `impl="warp"`: its nested vmap (candidates x trials) merges the
     twin rotations' `mjx.Data` inside `vmap` (Warp's world-shared buffers stay unbatched)

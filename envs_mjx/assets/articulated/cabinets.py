@@ -5,8 +5,9 @@ Host side `add_articulated(spec, handle, cfg)` adds the topology once: a mocap r
 orientation), a `panel` body on joint `articulation` (hinge about the root's z for doors,
 slide along its x for drawers) with one box geom `panel_geom`, and a `handle` body holding
 the handle's primitive geoms (`add_articulated_set(spec, handles, cfg)`: the typed slot geoms
-of a multi-handle batch instead, see `handle_set`). Root frame: origin at the centre of the closed panel's front
-face, +x out of the face (towards the robot), +z up; positive joint values open.
+of a multi-handle batch instead, see `handle_set`). Root frame: origin at the centre of the
+closed panel's front face, +x out of the face (towards the robot), +z up; positive joint
+values open.
 
 Continuous parameters are per-world traced (`make_randomization_fn`, for `VmapWrapper`):
 panel width/height (geom size and position, body mass/inertia, handle position), hinge side

@@ -39,7 +39,7 @@ for spec in "${RUNS[@]}"; do
   fi
   echo "start $name: genjax $cmd$flags $resume ($left s left)"
   ( timeout $(( left - 10 )) python3 -m genjax.cli $cmd --preset full --out $run $resume $flags \
-      2>&1 | grep -v -i "warn\|^Module \|it/s\]$\|overflow\|limit reached" | tr '\r' '\n' > $run/log.txt ) &
+      2>&1 | tr '\r' '\n' | awk -f benchmarks/log_filter.awk > $run/log.txt ) &
   PIDS+=($!); n=$(( n + 1 ))
 done
 wait "${PIDS[@]}"

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import os
 
-from envs_mjx.core.cache import cache_root, model_fingerprint
+import numpy as np
+import pytest
+
+from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy, save_npz
 from envs_mjx.robots.panda.model import panda_spec
 
 
@@ -31,3 +34,26 @@ def test_cache_root_env(monkeypatch, tmp_path):
     assert cache_root() == default
     monkeypatch.delenv("GENJAX_CACHE")
     assert cache_root() == default
+
+
+def test_memo_files_round_trip_and_a_failed_write_keeps_the_old_one(tmp_path, monkeypatch):
+    """Grasp-check and start-state memos are written atomically: the parent is created, the
+    arrays load back without pickle, and a write that fails leaves the previous memo and no
+    temp file."""
+    npy = tmp_path / "grasp_checks" / "k.npy"
+    save_npy(npy, np.array([True, False, True]))
+    np.testing.assert_array_equal(np.load(npy, allow_pickle=False), [True, False, True])
+    npz = tmp_path / "starts" / "k.npz"
+    save_npz(npz, q=np.arange(6.0).reshape(2, 3), n=np.int32(4))
+    with np.load(npz, allow_pickle=False) as z:
+        np.testing.assert_array_equal(z["q"], np.arange(6.0).reshape(2, 3))
+        assert int(z["n"]) == 4
+
+    def boom(fd):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "fsync", boom)
+    with pytest.raises(OSError, match="disk full"):
+        save_npy(npy, np.zeros(7, bool))
+    assert np.load(npy, allow_pickle=False).shape == (3,)
+    assert os.listdir(npy.parent) == ["k.npy"]

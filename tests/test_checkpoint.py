@@ -125,3 +125,28 @@ def test_checkpoint_without_env_state_moves_to_another_run_dir(tmp_path):
     assert seen == [4] and int(resumed.state.update_step) == 4  # only the remaining call ran
     assert Checkpointer(tmp_path / "b").all_steps() == [2, 4]
     assert np.isfinite(resumed.metrics["loss/value"])
+
+
+def test_final_checkpoint_is_written_before_the_final_evaluation(tmp_path, monkeypatch):
+    """An evaluation that fails (on the GPU a warp FFI error ended a resumed grasp_handle
+    run there) must not lose the training since the last periodic checkpoint: the final
+    checkpoint is saved before the final evaluation runs."""
+    from genjax.rl.ppo import acting
+
+    class _EvalFailed(Exception):
+        pass
+
+    def failing_evaluator(*args, **kwargs):
+        def run(params, key):
+            raise _EvalFailed
+
+        return run
+
+    monkeypatch.setattr(acting, "make_evaluator", failing_evaluator)
+    config = small_config(num_updates=3, updates_per_call=1, checkpoint_every=50,
+                          num_eval_episodes=8, eval_every=0)  # fmt: skip
+    with pytest.raises(_EvalFailed):
+        train(PointMass(), config, checkpoint_dir=str(tmp_path))
+    ckpt = Checkpointer(tmp_path)
+    assert ckpt.all_steps() == [3]  # all three updates are kept
+    assert ckpt.metadata(3)["update"] == 3

@@ -7,6 +7,7 @@ model's numbers (`model_fingerprint`), not only its name."""
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 
 import mujoco
@@ -68,3 +69,23 @@ def model_fingerprint(m: mujoco.MjModel) -> bytes:
         ).encode()
     )
     return h.digest()
+
+
+def save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
+    """`array` as a .npy file at `path`, atomically (`genjax.atomic.write_bytes`: temp file in
+    the same directory + fsync + rename), so concurrent runs sharing a cache never read a
+    torn memo. Load with `np.load(path, allow_pickle=False)`."""
+    from genjax.atomic import write_bytes  # standard library only: no import cycle
+
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(array), allow_pickle=False)
+    write_bytes(path, buf.getvalue())
+
+
+def save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
+    """`arrays` as an uncompressed .npz at `path`, atomically (see `save_npy`)."""
+    from genjax.atomic import write_bytes
+
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    write_bytes(path, buf.getvalue())

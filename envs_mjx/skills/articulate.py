@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs_mjx.core.cache import model_fingerprint
+from envs_mjx.core.cache import model_fingerprint, save_npz
 from envs_mjx.core.config import ConfigError, field
 from envs_mjx.core.env import State
 from envs_mjx.registry import register
@@ -43,7 +43,6 @@ from envs_mjx.skills.grasp_handle import (
     _hash_file,
     _part_signature,
     _reward_grasp_keypoint,
-    _save_npz_atomic,
 )
 from envs_mjx.skills.pick import multi_scale
 
@@ -279,14 +278,14 @@ class ArticulateEnv(ArticulatedSkillEnv):
             rec, valid = jax.jit(jax.vmap(self.scripted_start))(keys)
             valid = np.asarray(valid)
             out = {k: np.asarray(v)[valid].astype(np.float32) for k, v in rec.items()}
-            _save_npz_atomic(path, **out)
+            save_npz(path, **out)
         else:
             hid = np.repeat(np.flatnonzero(self.has_grasps), cfg.start_candidates).astype(np.int32)
             keys = jax.random.split(jax.random.PRNGKey(cfg.handle_set_seed + 1), len(hid))
             rec, valid = _chunked(jax.jit(jax.vmap(self.scripted_start)), (np.asarray(keys), hid))
             valid = valid.astype(bool)
             out = {k: np.asarray(v)[valid].astype(np.float32) for k, v in rec.items()}
-            _save_npz_atomic(path, **out)
+            save_npz(path, **out)
         if self.handle_set is None:
             return {k: v[: cfg.num_start_states] for k, v in out.items()}
         h = out["handle_id"].astype(int)

@@ -46,7 +46,7 @@ from envs_mjx.assets.articulated import (
     sample_handle_grasps,
     sample_placement,
 )
-from envs_mjx.core.cache import cache_root, model_fingerprint
+from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
 from envs_mjx.registry import register
@@ -303,13 +303,6 @@ def _part_signature(handle) -> list:
     ]
 
 
-def _save_npz_atomic(path: str, **arrays) -> None:
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}.npz"
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-
-
 class ArticulatedSkillEnv(Env):
     """Scene, physics and handle geometry shared by the articulated skills (one world).
 
@@ -387,6 +380,8 @@ class ArticulatedSkillEnv(Env):
             return
         if cfg.grasp_check:
             keep = self._cached_grasp_check(np.asarray(grasps.pos), np.asarray(grasps.rot))
+            print(f"[envs_mjx] {type(self).__name__}: {int(np.sum(keep))} of {len(keep)} pre-grasps "
+                  f"of {self.handle.name!r} passed the scripted grasp check", flush=True)
             grasps = grasps.take(keep)
             if len(grasps) == 0:
                 raise ValueError(
@@ -413,6 +408,9 @@ class ArticulatedSkillEnv(Env):
             rot = np.concatenate([np.asarray(g.rot).reshape(-1, 3, 3) for g in grasps])
             ok = self._cached_grasp_check(pos, rot, hid)
             grasps = [g.take(ok[hid == i]) for i, g in enumerate(grasps)]
+            print(f"[envs_mjx] {type(self).__name__}: {int(ok.sum())} of {len(ok)} pre-grasps over "
+                  f"{len(grasps)} handles passed the scripted grasp check "
+                  f"({sum(len(g) == 0 for g in grasps)} handles kept none)", flush=True)
         self.grasps = grasps
         self.has_grasps = np.array([len(g) > 0 for g in grasps])
         if not self.has_grasps.any():
@@ -615,10 +613,7 @@ class ArticulatedSkillEnv(Env):
         else:
             check = jax.jit(jax.vmap(self.scripted_grasp_success))
             ok = _chunked(check, (pos, rot, hid)).astype(bool)
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        tmp = f"{path}.tmp{os.getpid()}.npy"
-        np.save(tmp, ok)
-        os.replace(tmp, path)
+        save_npy(path, ok)
         return ok
 
     def _close_finger(self, i) -> jax.Array:

@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.core.cache import cache_root, model_fingerprint
+from envs_mjx.core.cache import cache_root, model_fingerprint, save_npz
 from envs_mjx.core.config import ConfigError, field
 from envs_mjx.core.env import State
 from envs_mjx.registry import register
@@ -218,10 +218,7 @@ class PlaceEnv(PickEnv):
                 out = None
         if out is None:
             out = self._generate_start_states()
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            tmp = f"{path}.tmp{os.getpid()}.npz"
-            np.savez(tmp, **out)
-            os.replace(tmp, path)
+            save_npz(path, **out)
         self.start_states = {k: jnp.asarray(v) for k, v in out.items()}
 
     def _start_quotas(self) -> np.ndarray:

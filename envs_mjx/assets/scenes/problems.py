@@ -32,8 +32,6 @@ import dataclasses
 import functools
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -184,21 +182,11 @@ def validate_problem(p: Problem | dict, index: int = 0) -> Problem:
 
 
 def write_problems(path: str | Path, problems: Sequence[Problem]) -> None:
-    """Validates `problems` and writes them as problem JSON, atomically (temp file + rename)."""
-    path = Path(path)
+    """Validates `problems` and writes them as problem JSON, atomically (`genjax.atomic`)."""
+    from genjax.atomic import write_json  # standard library only: no import cycle
+
     body = {"problems": [validate_problem(p, i).to_dict() for i, p in enumerate(problems)]}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(body, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_json(path, body, indent=1)
 
 
 def load_problems(path: str | Path) -> list[Problem]:

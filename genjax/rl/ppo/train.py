@@ -608,6 +608,12 @@ def train(
                 "time/compile_s": call.compile_seconds,
             }
         )
+        # Checkpoint before evaluating: an evaluation that fails (a backend error, a kill
+        # during the final one) then loses no training, and `--resume` starts here.
+        if ckpt is not None and (
+            last or update // config.checkpoint_every > prev // config.checkpoint_every
+        ):
+            save(update)
         if evaluator is not None and (
             last or (config.eval_every and update // config.eval_every > prev // config.eval_every)
         ):
@@ -617,10 +623,6 @@ def train(
             score = (metrics.get("eval/success_rate", 0.0), metrics.get("eval/episode_reward", 0.0))
             if config.keep_best and (best is None or score > best[0]):
                 best = (score, jax.device_get((ts.obs_stats, ts.params["policy"])), dict(metrics))
-        if ckpt is not None and (
-            last or update // config.checkpoint_every > prev // config.checkpoint_every
-        ):
-            save(update)
         if progress_fn is not None:
             progress_fn(update * steps_per_update, metrics)
         if last:

@@ -197,16 +197,28 @@ def test_antipodal_grasps(family):
     assert np.all(tips[:, 2] > -obj.rest_height)
 
 
+def test_lying_capsule_gets_grasps_across_its_axis():
+    # The pick default's capsule (7 x 2.6 x 2.6 cm, lying): its mesh has side facets facing
+    # the gripper, so antipodal axes lie flat and the hand can come straight down across it
+    # (before, every facet tilted 11 deg and only 9 end-to-end grasps were found).
+    from envs_mjx.skills.pick import PickConfig, _default_asset
+
+    obj = _default_asset(PickConfig(object_family="capsule"))
+    g = sample_antipodal_grasps(obj, 64, np.random.default_rng(6))
+    assert len(g) == 64
+    assert np.mean(np.abs(g.width - 2 * obj.parts[0].size[0]) < 0.003) > 0.9
+
+
 def test_thin_lying_object_gets_backed_off_grasps():
-    # The pick default's capsule (7 x 2.6 x 2.6 cm, lying): at full depth every sampled
-    # approach's fingertips dip into the table; the second pass backs the hand off 6 mm.
+    # Fingertips reaching 2 cm past the grasp centre dip into the table under the capsule's
+    # 1.3 cm axis at full depth; the second pass backs the hand off (here 12 mm).
     from envs_mjx.skills.pick import PickConfig, _default_asset
 
     obj = _default_asset(PickConfig(object_family="capsule"))
     rng = np.random.default_rng(6)
-    full = sample_antipodal_grasps(obj, 64, rng, GraspConfig(max_retreat=0.0))
+    full = sample_antipodal_grasps(obj, 64, rng, GraspConfig(tip_offset=0.02, max_retreat=0.0))
     assert len(full) == 0
-    cfg = GraspConfig()
+    cfg = GraspConfig(tip_offset=0.02, max_retreat=0.012)
     g = sample_antipodal_grasps(obj, 64, np.random.default_rng(6), cfg)
     assert len(g) > 0
     rot = g.rot.astype(np.float64)

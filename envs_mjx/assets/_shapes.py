@@ -55,7 +55,21 @@ def _capsule(rng, max_v):
     r = rng.uniform(0.1, 0.35)
     hl = 0.5 - r
     m = trimesh.creation.capsule(height=2 * hl, radius=r, count=[_SECTIONS, _SECTIONS // 2])
-    return m, [primitive("capsule", (r, hl))]
+    return _side_facet_on_x(m), [primitive("capsule", (r, hl))]
+
+
+def _side_facet_on_x(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    """`m` (axis z) turned about z so that a side facet faces +x. trimesh puts its vertices,
+    not its facets, on the axes: lying down, such a capsule has no side facet facing the
+    gripper, and antipodal axes from facet normals then all tilt by half a facet (11 deg)
+    from the table, too far for the open fingers to clear it: the capsule got grasps only
+    end to end. The collision primitive is unchanged; the mesh only feeds sampling."""
+    n = m.face_normals
+    side = np.abs(n[:, 2]) < 1e-6
+    az = np.arctan2(n[side, 1], n[side, 0])
+    turn = -az[np.argmin(np.abs(az))]
+    m.apply_transform(trimesh.transformations.rotation_matrix(turn, [0.0, 0.0, 1.0]))
+    return m
 
 
 def _sphere(rng, max_v):

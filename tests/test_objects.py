@@ -371,3 +371,13 @@ def test_load_mesh_folder_missing(tmp_path):
         load_mesh_folder(tmp_path)
     with pytest.raises(ValueError, match="not a directory"):
         load_mesh_folder(tmp_path / "nope")
+
+
+def test_grasp_check_line_counts_kept_and_empty_objects():
+    from envs_mjx.assets._grasps import grasp_check_line
+
+    ok = np.array([True, False, True, True])
+    assert grasp_check_line("PickEnv", "'box_6'", ok) == (
+        "[envs_mjx] PickEnv: 3 of 4 pre-grasps of 'box_6' passed the scripted grasp check")
+    groups = [np.zeros(3), np.zeros(0), np.zeros(0)]
+    assert grasp_check_line("PickEnv", "3 objects", ok, groups).endswith("(2 of 3 kept none)")

@@ -264,3 +264,15 @@ def filter_grasps(
             )
         flags.append(f.astype(bool))
     return grasps.take(np.concatenate(flags))
+
+
+def grasp_check_line(owner: str, subject: str, ok: np.ndarray, groups: list | None = None) -> str:
+    """The log line an env prints after its scripted grasp check: how many of the candidate
+    pre-grasps of `subject` passed (`ok`: bool [N]) and, for a multi-object/handle batch
+    (`groups`: the kept grasps per object), how many objects were left with none."""
+    ok = np.asarray(ok, bool)
+    line = (f"[envs_mjx] {owner}: {int(ok.sum())} of {ok.size} pre-grasps of {subject} passed "
+            "the scripted grasp check")
+    if groups is not None:
+        line += f" ({sum(len(g) == 0 for g in groups)} of {len(groups)} kept none)"
+    return line

@@ -34,6 +34,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from envs_mjx.assets._grasps import grasp_check_line
 from envs_mjx.assets.articulated import (
     ArticulatedConfig,
     HandleLayout,
@@ -380,8 +381,7 @@ class ArticulatedSkillEnv(Env):
             return
         if cfg.grasp_check:
             keep = self._cached_grasp_check(np.asarray(grasps.pos), np.asarray(grasps.rot))
-            print(f"[envs_mjx] {type(self).__name__}: {int(np.sum(keep))} of {len(keep)} pre-grasps "
-                  f"of {self.handle.name!r} passed the scripted grasp check", flush=True)
+            print(grasp_check_line(type(self).__name__, repr(self.handle.name), keep), flush=True)
             grasps = grasps.take(keep)
             if len(grasps) == 0:
                 raise ValueError(
@@ -408,9 +408,7 @@ class ArticulatedSkillEnv(Env):
             rot = np.concatenate([np.asarray(g.rot).reshape(-1, 3, 3) for g in grasps])
             ok = self._cached_grasp_check(pos, rot, hid)
             grasps = [g.take(ok[hid == i]) for i, g in enumerate(grasps)]
-            print(f"[envs_mjx] {type(self).__name__}: {int(ok.sum())} of {len(ok)} pre-grasps over "
-                  f"{len(grasps)} handles passed the scripted grasp check "
-                  f"({sum(len(g) == 0 for g in grasps)} handles kept none)", flush=True)
+            print(grasp_check_line(type(self).__name__, f"{len(grasps)} handles", ok, grasps), flush=True)
         self.grasps = grasps
         self.has_grasps = np.array([len(g) > 0 for g in grasps])
         if not self.has_grasps.any():

@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from envs_mjx.assets._grasps import grasp_check_line
 from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State, tree_where
@@ -238,10 +239,10 @@ class PickEnv(Env):
             self._init_multi(multi, grasps)
             return
         if cfg.grasp_check:
-            n_candidates = len(grasps)
-            grasps = objects.filter_grasps(grasps, self._cached_grasp_check)
-            print(f"[envs_mjx] {type(self).__name__}: {len(grasps)} of {n_candidates} pre-grasps of "
-                  f"{getattr(asset, 'name', asset)!r} passed the scripted grasp check", flush=True)
+            keep = self._cached_grasp_check(np.asarray(grasps.pos), np.asarray(grasps.rot))
+            print(grasp_check_line(type(self).__name__, repr(getattr(asset, "name", asset)), keep),
+                  flush=True)
+            grasps = grasps.take(keep)
             if len(grasps) == 0:
                 raise ValueError(f"object_family: no pre-grasp of {getattr(asset, 'name', asset)!r} "
                                  "survived the scripted grasp check (try another object_seed)")
@@ -268,9 +269,7 @@ class PickEnv(Env):
             rot = np.concatenate([g.rot for g in grasps])
             ok = self._cached_grasp_check(pos, rot, oid)
             grasps = [g.take(ok[oid == i]) for i, g in enumerate(grasps)]
-            print(f"[envs_mjx] {type(self).__name__}: {int(ok.sum())} of {len(ok)} pre-grasps over "
-                  f"{len(grasps)} objects passed the scripted grasp check "
-                  f"({sum(len(g) == 0 for g in grasps)} objects kept none)", flush=True)
+            print(grasp_check_line(type(self).__name__, f"{len(grasps)} objects", ok, grasps), flush=True)
         self.grasps = grasps
         padded = [_pad_grasps(np.asarray(g.pos), np.asarray(g.rot), cfg.num_grasps) if len(g) else
                   (np.zeros((cfg.num_grasps, 3)), np.tile(np.eye(3), (cfg.num_grasps, 1, 1))) for g in grasps]

@@ -141,11 +141,17 @@ def main(argv=None) -> int:
     for n in counts:
         rows.append(run(n, a))
         print(json.dumps(rows[-1]), flush=True)
+        # Rewritten (atomically) after every row: a run cut by a time limit keeps its rows.
+        write_json(a.out, _record(a, rows, complete=len(rows) == len(counts)))
+    return 0
+
+
+def _record(a, rows: list[dict], complete: bool) -> dict:
     base = next((r for r in rows if r["handles"] == 0), None)
     if base is not None:
         for r in rows:
             r["step_time_ratio_vs_single"] = round(r["step_ms"] / base["step_ms"], 3)
-    rec = {
+    return {
         "benchmark": "multi_handle_memory",
         "skill": a.skill,
         "backend": jax.default_backend(),
@@ -153,10 +159,9 @@ def main(argv=None) -> int:
         "jax": jax.__version__,
         "mujoco": mujoco.__version__,
         "args": vars(a),
+        "complete": complete,
         "results": rows,
     }
-    write_json(a.out, rec)
-    return 0
 
 
 if __name__ == "__main__":

@@ -172,3 +172,25 @@ def test_bench_env_reports_throughput_and_writes_json(tmp_path):
     import json
 
     assert json.loads(path.read_text())["env"] == "counter"
+
+
+def test_warp_graph_mode_reaches_the_mujoco_warp_model():
+    """`warp_graph_mode` is the graph mode MuJoCo Warp's FFI calls run under; `auto` keeps
+    MJX's own choice (JAX on warp's CPU device) and a bad name is refused naming the field."""
+    pytest.importorskip("mujoco_warp")
+    import mujoco
+    import warp as wp
+
+    from envs_mjx.core.backend import put_model
+    from envs_mjx.core.config import ConfigError
+
+    m = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><freejoint/><geom size='.1'/></body></worldbody></mujoco>"
+    )
+    modes = wp.JaxCallableGraphMode
+    assert put_model(m, "warp", "auto").opt._impl.graph_mode == modes.JAX  # CPU here
+    assert put_model(m, "warp", "none").opt._impl.graph_mode == modes.NONE
+    assert put_model(m, "warp", "warp_staged").opt._impl.graph_mode == modes.WARP_STAGED
+    assert put_model(m, "jax", "none").impl.value == "jax"  # ignored for MJX-jax
+    with pytest.raises(ConfigError, match="warp_graph_mode"):
+        put_model(m, "warp", "cuda")

@@ -165,10 +165,11 @@ def test_domain_randomization_fields_per_world():
 
     assert np.all((f >= 0.8 * PAD_FRICTION) & (f <= 1.2 * PAD_FRICTION)) and len(np.unique(f)) == 5
     assert axes.body_mass == 0 and axes.geom_friction == 0 and axes.geom_size is None
-    # The batched model steps under vmap with these in_axes.
+    # The batched model runs under vmap with these in_axes (one jitted program: op-by-op
+    # eager vmap of mjx.forward cost ~100 s on a 2-core CPU).
     d = mjx.make_data(env.mjx_model)
-    out = jax.vmap(lambda mm: mjx.forward(mm, d), in_axes=(axes,))(model)
-    assert out.qpos.shape == (5, m.nq)
+    out = jax.jit(jax.vmap(lambda mm: mjx.forward(mm, d), in_axes=(axes,)))(model)
+    assert out.qpos.shape == (5, m.nq) and np.all(np.isfinite(np.asarray(out.qacc)))
     assert not dataclasses.is_dataclass(fn)
 
 

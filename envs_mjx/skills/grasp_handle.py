@@ -47,6 +47,7 @@ from envs_mjx.assets.articulated import (
     sample_handle_grasps,
     sample_placement,
 )
+from envs_mjx.core.backend import WARP_GRAPH_MODES, put_model
 from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
@@ -151,6 +152,12 @@ class ArticulatedSkillConfig:
         0, doc="warp only: contact buffer over all worlds (0 = 48 per world x 8192)", low=0
     )
     njmax: int = field(0, doc="warp only: constraint rows per world (0 = auto)", low=0)
+    warp_graph_mode: str = field(
+        "auto",
+        doc="warp only: CUDA-graph capture of MuJoCo Warp calls: auto (MJX default: warp on GPU)"
+        "|warp|warp_staged|none (envs_mjx.core.backend)",
+        choices=WARP_GRAPH_MODES,
+    )
 
     def __post_init__(self):
         for name in ("kp", "kd"):
@@ -371,7 +378,7 @@ class ArticulatedSkillEnv(Env):
         self._keypoints = jnp.asarray(np.asarray(self.handle.keypoints, np.float32))
         self._grip_centre = jnp.asarray(self.handle.grip_centre, jnp.float32)
         self.q_home = jnp.asarray(_home_q(self.kin), jnp.float32)
-        self.mjx_model = mjx.put_model(m, impl=cfg.impl)
+        self.mjx_model = put_model(m, cfg.impl, cfg.warp_graph_mode)
         self._data_kwargs = {}
         if cfg.impl == "warp":
             self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)

@@ -29,6 +29,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs_mjx.assets._grasps import grasp_check_line
+from envs_mjx.core.backend import WARP_GRAPH_MODES, put_model
 from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State, tree_where
@@ -126,6 +127,8 @@ class PickConfig:
     domain_randomization: bool = field(False, doc="per-world object friction U(0.6,1.2), object mass x U(0.8,1.2), finger-pad friction PAD_FRICTION x U(0.8,1.2)")
     naconmax: int = field(0, doc="warp only: contact buffer over all worlds (0 = 48 per world x 8192)", low=0)
     njmax: int = field(0, doc="warp only: constraint rows per world (0 = auto)", low=0)
+    warp_graph_mode: str = field("auto", doc="warp only: CUDA-graph capture of MuJoCo Warp calls: auto (MJX default: "
+                                 "warp on GPU)|warp|warp_staged|none (envs_mjx.core.backend)", choices=WARP_GRAPH_MODES)
 
     def __post_init__(self):
         for name in ("object_x", "object_y", "obstacle_dist", "object_size_range"):
@@ -230,7 +233,7 @@ class PickEnv(Env):
         self._top_height = float(np.max(np.asarray(asset.mesh.vertices)[:, 2])) if hasattr(asset, "mesh") else self._rest_height
         self.q_home = jnp.asarray(_home_q(self.kin), jnp.float32)
         self._finger_open = FINGER_MAX
-        self.mjx_model = mjx.put_model(m, impl=cfg.impl)
+        self.mjx_model = put_model(m, cfg.impl, cfg.warp_graph_mode)
         self._data_kwargs = {}
         if cfg.impl == "warp":
             self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)

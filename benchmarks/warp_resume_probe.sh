@@ -1,0 +1,42 @@
+# GPU: does a resumed MuJoCo Warp run crash at its first evaluation ("FFI callback error:
+# Warp error: unknown stream", seen on 2026-12-19), and does the CUDA-graph mode or the
+# persistent XLA cache matter? Each probe trains grasp_handle (door + bar, full preset) for
+# SECS s, evaluates, exits, then resumes for SECS s more and evaluates again; the probes run
+# side by side on one GPU. Spec: NAME:CACHE(on|off):GRAPH_MODE(auto|warp|warp_staged|none).
+# Usage (device tool): bash benchmarks/warp_resume_probe.sh 60 "auto_cache:on:auto;staged:on:warp_staged"
+# Returns $OUT/probe.tar (each probe's log, metrics.jsonl, eval.json) and prints one line per launch.
+source benchmarks/gpu_setup.sh
+source benchmarks/warp_setup.sh
+export PYTHONUNBUFFERED=1
+SECS=${1:-60}; SPECS=${2:?"probes: NAME:CACHE:GRAPH_MODE;..."}
+ROOT=/tmp/probe; mkdir -p $ROOT
+launch() {  # NAME CACHE MODE [--resume]
+  local name=$1 cache=$2 mode=$3 t0=$(date +%s)
+  if [ "$cache" = on ]; then
+    export JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla_probe JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
+  else
+    unset JAX_COMPILATION_CACHE_DIR
+  fi
+  python3 -m genjax.cli train grasp_handle --impl warp --env.warp_graph_mode "$mode" --preset full \
+    --out $ROOT/$name --ppo.max_seconds "$SECS" --ppo.checkpoint_env_state false $4 2>&1 \
+    | tr '\r' '\n' | awk -f benchmarks/log_filter.awk >> $ROOT/$name.log
+  local rc=${PIPESTATUS[0]}
+  echo "probe $name cache=$cache mode=$mode ${4:-fresh}: rc=$rc $(( $(date +%s) - t0 )) s" | tee -a $ROOT/$name.log
+}
+IFS=';' read -ra PROBES <<< "$SPECS"
+PIDS=()
+for spec in "${PROBES[@]}"; do
+  IFS=: read -r name cache mode <<< "$spec"
+  ( launch "$name" "$cache" "$mode"; launch "$name" "$cache" "$mode" --resume ) &
+  PIDS+=($!)
+done
+bundle() {
+  (cd $ROOT && tar -cf $OUT/probe.tar.part $(ls *.log */metrics.jsonl */eval.json 2>/dev/null)) 2>/dev/null \
+    && mv $OUT/probe.tar.part $OUT/probe.tar
+}
+( while sleep 20; do bundle; done ) &
+BUNDLER=$!
+wait "${PIDS[@]}"
+kill $BUNDLER 2>/dev/null
+bundle
+grep -h "^probe \|unknown stream\|final evaluation" $ROOT/*.log

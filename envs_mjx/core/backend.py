@@ -1,0 +1,29 @@
+"""Physics backend selection: `mjx.put_model` for `impl="jax"` or MuJoCo Warp.
+
+MuJoCo Warp runs each MJX call as a Warp kernel sequence behind a JAX FFI callback, and
+`graph_mode` says who captures that sequence as a CUDA graph. MJX's default on a GPU is
+`WARP` (Warp captures one graph per distinct set of buffer addresses and keeps the last 32);
+`WARP_STAGED` captures once per call site against staging buffers and copies in and out;
+`NONE` launches the kernels without any graph (slowest, nothing cached). `auto` keeps MJX's
+choice (`WARP` on a GPU, `JAX` on warp's CPU device)."""
+
+from __future__ import annotations
+
+import mujoco
+from mujoco import mjx
+
+from envs_mjx.core.config import ConfigError
+
+WARP_GRAPH_MODES = ("auto", "warp", "warp_staged", "none")
+
+
+def put_model(m: mujoco.MjModel, impl: str, warp_graph_mode: str = "auto") -> mjx.Model:
+    """`mjx.put_model(m, impl=impl)`, with MuJoCo Warp's CUDA-graph mode when impl='warp'."""
+    if warp_graph_mode not in WARP_GRAPH_MODES:
+        raise ConfigError(f"warp_graph_mode: {warp_graph_mode!r} is not one of {WARP_GRAPH_MODES}")
+    if impl != "warp" or warp_graph_mode == "auto":
+        return mjx.put_model(m, impl=impl)
+    import warp as wp
+
+    mode = getattr(wp.JaxCallableGraphMode, warp_graph_mode.upper())
+    return mjx.put_model(m, impl=impl, graph_mode=mode)

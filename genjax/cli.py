@@ -151,10 +151,11 @@ def plot_curve(records: list[dict], path: str) -> None:
     os.replace(tmp, path)
 
 
-#: Per-invocation budgets and reporting: a resumed run may change these (and only these).
+#: Per-invocation budgets and reporting, and how MuJoCo Warp launches its kernels (not the
+#: physics): a resumed run may change these (and only these).
 RESUME_MAY_DIFFER = frozenset({"num_updates", "eval_every", "checkpoint_every",
                                "updates_per_call", "max_seconds", "num_eval_episodes",
-                               "keep_best"})  # fmt: skip
+                               "keep_best", "warp_graph_mode"})  # fmt: skip
 
 
 def check_resume(record: dict, old: dict, out: str) -> None:

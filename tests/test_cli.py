@@ -51,11 +51,14 @@ def test_help_lists_field_docs(capsys):
 def test_resume_may_change_budgets_not_the_learning_config():
     from envs_mjx.core.config import ConfigError
 
-    old = {"env": {"init_radius": 0.08}, "ppo": {"learning_rate": 5e-4, "max_seconds": 525.0,
-           "num_eval_episodes": 0, "num_updates": 650}}  # fmt: skip
-    budgets = {"env": {"init_radius": 0.08}, "ppo": {"learning_rate": 5e-4, "max_seconds": 300.0,
-               "num_eval_episodes": 1024, "num_updates": 900}}  # fmt: skip
-    cli.check_resume(budgets, old, "run")  # a second call's wall-clock budget and eval size
+    old = {"env": {"init_radius": 0.08, "warp_graph_mode": "auto"},
+           "ppo": {"learning_rate": 5e-4, "max_seconds": 525.0, "num_eval_episodes": 0,
+                   "num_updates": 650}}  # fmt: skip
+    budgets = {"env": {"init_radius": 0.08, "warp_graph_mode": "warp_staged"},
+               "ppo": {"learning_rate": 5e-4, "max_seconds": 300.0, "num_eval_episodes": 1024,
+                       "num_updates": 900}}  # fmt: skip
+    # a second call's wall-clock budget, eval size and warp kernel-launch mode
+    cli.check_resume(budgets, old, "run")
     lr = {"env": {"init_radius": 0.08}, "ppo": {**old["ppo"], "learning_rate": 1e-3}}
     with pytest.raises(ConfigError, match="learning_rate: differs from the run being resumed"):
         cli.check_resume(lr, old, "run")

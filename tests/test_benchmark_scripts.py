@@ -32,3 +32,29 @@ def test_log_filter_keeps_evidence_once_and_counts_repeats():
     assert out.count("solver iterations limit reached") == 2
     assert out[0] == "start" and "[genjax] final evaluation: success_rate=0.9" in out
     assert out[-1] == "[log_filter] 5 x: Warning: nconmax overflow (increase nconmax)"
+
+
+def test_multi_handle_memory_keeps_the_rows_of_a_cut_run(tmp_path, monkeypatch):
+    """A run stopped by a time limit after its first row leaves that row on disk."""
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location(
+        "multi_handle_memory", AWK.parent / "multi_handle_memory.py"
+    )
+    mh = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mh)
+    calls = []
+
+    def fake_run(n, a):
+        if calls:
+            raise KeyboardInterrupt  # the cap ends the call during the second row
+        calls.append(n)
+        return {"handles": n, "step_ms": 4.0}
+
+    monkeypatch.setattr(mh, "run", fake_run)
+    out = tmp_path / "mh.json"
+    with pytest.raises(KeyboardInterrupt):
+        mh.main(["--handles", "100,500", "--baseline", "--out", str(out)])
+    rec = json.loads(out.read_text())
+    assert rec["complete"] is False and [r["handles"] for r in rec["results"]] == [0]

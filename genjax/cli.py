@@ -153,6 +153,34 @@ def plot_curve(records: list[dict], path: str) -> None:
 
 #: Per-invocation budgets and reporting, and how MuJoCo Warp launches its kernels (not the
 #: physics): a resumed run may change these (and only these).
+def eval_base_env(env, env_cfg, resume: bool, backend: str):
+    """The task PPO's evaluator runs on (None: `env` itself). A resumed grasp_handle / open /
+    close run on MuJoCo Warp on a GPU with `warp_graph_mode` 'auto' evaluates without CUDA
+    graphs ('none') and keeps them for training. Under Warp's graph capture every resumed
+    grasp_handle run so far crashed at its first evaluation ("Warp error: unknown stream",
+    5 of 5, H200, with and without the XLA cache) while resumed pick and place runs evaluated
+    (3 of 3); a resumed grasp_handle run without graphs evaluated, and trained ~16x slower
+    (`benchmarks/results/2026-12-20_warp_resume_h200.json`)."""
+    from envs_mjx.skills.grasp_handle import ArticulatedSkillConfig
+
+    if not (
+        resume
+        and backend == "gpu"
+        and isinstance(env_cfg, ArticulatedSkillConfig)
+        and env_cfg.impl == "warp"
+        and env_cfg.warp_graph_mode == "auto"
+    ):
+        return None
+    from envs_mjx.core.backend import with_warp_graph_mode
+
+    print(
+        "[genjax] resumed MuJoCo Warp run: evaluating without CUDA graphs "
+        "(warp_graph_mode none; training keeps them; pass --env.warp_graph_mode to choose)",
+        flush=True,
+    )
+    return with_warp_graph_mode(env, "none")
+
+
 RESUME_MAY_DIFFER = frozenset({"num_updates", "eval_every", "checkpoint_every",
                                "updates_per_call", "max_seconds", "num_eval_episodes",
                                "keep_best", "warp_graph_mode"})  # fmt: skip
@@ -294,6 +322,7 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
             checkpoint_dir=os.path.abspath(os.path.join(args.out, "checkpoints")),
             resume=args.resume,
             randomization_fn=rand,
+            eval_base_env=eval_base_env(env, env_cfg, args.resume, jax.default_backend()),
         )
     finally:
         log.close()

@@ -109,3 +109,28 @@ def test_console_script_quick_preset(tmp_path):
                        capture_output=True, text=True, timeout=3600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "final evaluation" in r.stdout
+
+
+def test_resumed_warp_gpu_runs_evaluate_without_cuda_graphs(capsys):
+    """`eval_base_env`: only a resumed articulated-skill run (grasp_handle / open / close) on
+    MuJoCo Warp on a GPU with `warp_graph_mode` 'auto' evaluates on a copy of the task
+    without CUDA graphs, and says so."""
+    pytest.importorskip("mujoco_warp")
+    import warp as wp
+    from test_core import _WarpTask
+
+    from envs_mjx.skills.articulate import ArticulateConfig
+    from envs_mjx.skills.grasp_handle import GraspHandleConfig
+    from envs_mjx.skills.pick import PickConfig
+
+    task, cfg = _WarpTask(), GraspHandleConfig(impl="warp")
+    got = cli.eval_base_env(task, cfg, True, "gpu")
+    assert got is not task and got.mjx_model.opt._impl.graph_mode == wp.JaxCallableGraphMode.NONE
+    assert "evaluating without CUDA graphs" in capsys.readouterr().out
+    assert cli.eval_base_env(task, ArticulateConfig(impl="warp"), True, "gpu") is not None
+    assert cli.eval_base_env(task, cfg, False, "gpu") is None  # fresh run
+    assert cli.eval_base_env(task, cfg, True, "cpu") is None  # no CUDA graphs on CPU
+    explicit = GraspHandleConfig(impl="warp", warp_graph_mode="warp")
+    assert cli.eval_base_env(task, explicit, True, "gpu") is None  # the user's choice
+    assert cli.eval_base_env(task, GraspHandleConfig(impl="jax"), True, "gpu") is None
+    assert cli.eval_base_env(task, PickConfig(impl="warp"), True, "gpu") is None  # resumes fine

@@ -194,3 +194,53 @@ def test_warp_graph_mode_reaches_the_mujoco_warp_model():
     assert put_model(m, "jax", "none").impl.value == "jax"  # ignored for MJX-jax
     with pytest.raises(ConfigError, match="warp_graph_mode"):
         put_model(m, "warp", "cuda")
+
+
+class _WarpTask(Env):
+    """A one-body task holding a MuJoCo Warp model (graph mode JAX on warp's CPU device)."""
+
+    def __init__(self, impl: str = "warp"):
+        import mujoco
+
+        from envs_mjx.core.backend import put_model
+
+        m = mujoco.MjModel.from_xml_string(
+            "<mujoco><worldbody><body><freejoint/><geom size='.1'/></body></worldbody></mujoco>"
+        )
+        self.mjx_model = put_model(m, impl, "auto")
+        self.table = np.arange(3)
+
+    def reset(self, key):
+        raise NotImplementedError
+
+    def policy_step(self, state, action):
+        raise NotImplementedError
+
+    @property
+    def action_size(self) -> int:
+        return 1
+
+
+def test_with_warp_graph_mode_copies_the_task_under_another_mode():
+    """`with_warp_graph_mode` gives the unwrapped task again with only the graph mode
+    changed (static model data, so a separate program); the original keeps its mode."""
+    pytest.importorskip("mujoco_warp")
+    import warp as wp
+
+    from envs_mjx.core.backend import with_warp_graph_mode
+
+    modes = wp.JaxCallableGraphMode
+    task = _WarpTask()
+    other = with_warp_graph_mode(EpisodeWrapper(task, 5), "none")
+    assert other is not task and type(other) is _WarpTask and other.table is task.table
+    assert other.mjx_model.opt._impl.graph_mode == modes.NONE
+    assert task.mjx_model.opt._impl.graph_mode == modes.JAX
+    assert jax.tree_util.tree_structure(other.mjx_model) != jax.tree_util.tree_structure(
+        task.mjx_model
+    )
+    np.testing.assert_array_equal(other.mjx_model.body_mass, task.mjx_model.body_mass)
+    assert with_warp_graph_mode(task, "auto") is task
+    mjx_task = _WarpTask("jax")
+    assert with_warp_graph_mode(mjx_task, "none") is mjx_task  # MJX-jax has no graphs
+    with pytest.raises(ConfigError, match="^warp_graph_mode:"):
+        with_warp_graph_mode(task, "graphs")

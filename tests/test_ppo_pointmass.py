@@ -11,6 +11,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from envs_mjx.core.env import Env, State
@@ -165,6 +166,26 @@ def test_keep_best_returns_the_best_evaluations_policy():
     # keep_best off: the last policy, no best metrics.
     off = train(env, dataclasses.replace(config, keep_best=False))
     assert off.best_metrics is None
+
+
+class AlwaysSuccess(PointMass):
+    """PointMass that reports success on every step."""
+
+    def policy_step(self, state: State, action: jax.Array) -> State:
+        s = super().policy_step(state, action)
+        return s.replace(metrics={**s.metrics, "success": jnp.ones(())})
+
+
+def test_evaluator_runs_on_eval_base_env():
+    """`eval_base_env` is the task the evaluator wraps (training stays on `env`)."""
+    from genjax.rl.ppo import train
+
+    config = small_config(num_updates=2, num_eval_episodes=32)
+    own = train(PointMass(), config)
+    other = train(PointMass(), config, eval_base_env=AlwaysSuccess())
+    assert own.metrics["eval/success_rate"] < 0.5
+    assert other.metrics["eval/success_rate"] == 1.0
+    jax.tree.map(np.testing.assert_array_equal, own.params, other.params)  # same training
 
 
 @pytest.mark.parametrize(

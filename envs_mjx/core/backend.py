@@ -9,6 +9,8 @@ choice (`WARP` on a GPU, `JAX` on warp's CPU device)."""
 
 from __future__ import annotations
 
+import copy
+
 import mujoco
 from mujoco import mjx
 
@@ -23,7 +25,28 @@ def put_model(m: mujoco.MjModel, impl: str, warp_graph_mode: str = "auto") -> mj
         raise ConfigError(f"warp_graph_mode: {warp_graph_mode!r} is not one of {WARP_GRAPH_MODES}")
     if impl != "warp" or warp_graph_mode == "auto":
         return mjx.put_model(m, impl=impl)
+    return mjx.put_model(m, impl=impl, graph_mode=_mode(warp_graph_mode))
+
+
+def _mode(warp_graph_mode: str):
     import warp as wp
 
-    mode = getattr(wp.JaxCallableGraphMode, warp_graph_mode.upper())
-    return mjx.put_model(m, impl=impl, graph_mode=mode)
+    return getattr(wp.JaxCallableGraphMode, warp_graph_mode.upper())
+
+
+def with_warp_graph_mode(env, warp_graph_mode: str):
+    """A shallow copy of the unwrapped task `env` whose MuJoCo Warp model runs under another
+    graph mode (everything else shared); `env` itself when it is not on `impl="warp"` or
+    the mode is `auto`. The graph mode is static model data, so programs traced with the
+    copy are separate programs (e.g. an evaluator without CUDA graphs beside a trainer with
+    them)."""
+    if warp_graph_mode not in WARP_GRAPH_MODES:
+        raise ConfigError(f"warp_graph_mode: {warp_graph_mode!r} is not one of {WARP_GRAPH_MODES}")
+    base = env.unwrapped
+    m = getattr(base, "mjx_model", None)
+    if m is None or m.impl.value != "warp" or warp_graph_mode == "auto":
+        return base
+    out = copy.copy(base)
+    impl = m.opt._impl.replace(graph_mode=_mode(warp_graph_mode))
+    out.mjx_model = m.replace(opt=m.opt.replace(_impl=impl))
+    return out

@@ -442,6 +442,7 @@ def train(
     wrap_env: bool = True,
     randomization_fn: RandomizationFn | None = None,
     eval_env: Env | None = None,
+    eval_base_env: Env | None = None,
 ) -> TrainResult:
     """Trains a PPO policy on `env`.
 
@@ -462,8 +463,11 @@ def train(
         state are restored, so the continued run equals an uninterrupted one.
       randomization_fn: per-world model randomisation (see `VmapWrapper`). With several
         devices each device's shard reuses the same `num_envs / num_devices` models.
-      eval_env: batched env for evaluation; default: `env` wrapped for
+      eval_env: batched env for evaluation; default: `eval_base_env` wrapped for
         `config.num_eval_episodes` worlds.
+      eval_base_env: the unbatched task the default evaluator wraps; default `env` (e.g.
+        `envs_mjx.core.backend.with_warp_graph_mode(env, "none")`: the same task evaluated
+        without CUDA graphs).
     Returns:
       `TrainResult(make_policy, params, metrics, networks, state)`.
     """
@@ -552,7 +556,7 @@ def train(
     if config.num_eval_episodes > 0:
         if eval_env is None and wrap_env:
             eval_env = wrap_for_training(
-                env,
+                env if eval_base_env is None else eval_base_env,
                 length,
                 config.action_repeat,
                 randomization_fn,

@@ -151,8 +151,6 @@ def plot_curve(records: list[dict], path: str) -> None:
     os.replace(tmp, path)
 
 
-#: Per-invocation budgets and reporting, and how MuJoCo Warp launches its kernels (not the
-#: physics): a resumed run may change these (and only these).
 def eval_base_env(env, env_cfg, resume: bool, backend: str):
     """The task PPO's evaluator runs on (None: `env` itself). A resumed grasp_handle / open /
     close run on MuJoCo Warp on a GPU with `warp_graph_mode` 'auto' evaluates without CUDA
@@ -181,6 +179,8 @@ def eval_base_env(env, env_cfg, resume: bool, backend: str):
     return with_warp_graph_mode(env, "none")
 
 
+#: Per-invocation budgets and reporting, and how MuJoCo Warp launches its kernels (not the
+#: physics): a resumed run may change these (and only these).
 RESUME_MAY_DIFFER = frozenset({"num_updates", "eval_every", "checkpoint_every",
                                "updates_per_call", "max_seconds", "num_eval_episodes",
                                "keep_best", "warp_graph_mode"})  # fmt: skip

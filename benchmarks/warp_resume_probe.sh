@@ -2,7 +2,11 @@
 # Warp error: unknown stream", seen on 2026-12-19), and does the CUDA-graph mode or the
 # persistent XLA cache matter? Each probe trains grasp_handle (door + bar, full preset) for
 # SECS s, evaluates, exits, then resumes for SECS s more and evaluates again; the probes run
-# side by side on one GPU. Spec: NAME:CACHE(on|off):GRAPH_MODE(auto|warp|warp_staged|none).
+# side by side on one GPU. Spec: NAME:CACHE(on|off):GRAPH_MODE(auto|warp|warp_staged|none),
+# GRAPH_MODE+refcount runs it under `warp_stream_refcount.py` (warp's external-stream
+# registration reference counted: the stale-wrapper hypothesis of the crash). A resumed
+# grasp_handle run with `auto` evaluates without CUDA graphs (`genjax.cli.eval_base_env`), so
+# probe Warp's own graphs on resume with `warp`, e.g. "w:on:warp;w_rc:on:warp+refcount".
 # Usage (device tool): bash benchmarks/warp_resume_probe.sh 60 "auto_cache:on:auto;staged:on:warp_staged"
 # Returns $OUT/probe.tar (each probe's log, metrics.jsonl, eval.json) and prints one line per launch.
 source benchmarks/gpu_setup.sh
@@ -17,7 +21,9 @@ launch() {  # NAME CACHE MODE [--resume]
   else
     unset JAX_COMPILATION_CACHE_DIR
   fi
-  python3 -m genjax.cli train grasp_handle --impl warp --env.warp_graph_mode "$mode" --preset full \
+  local runner="-m genjax.cli"
+  [ "${mode%+refcount}" != "$mode" ] && runner=benchmarks/warp_stream_refcount.py && mode=${mode%+refcount}
+  python3 $runner train grasp_handle --impl warp --env.warp_graph_mode "$mode" --preset full \
     --out $ROOT/$name --ppo.max_seconds "$SECS" --ppo.checkpoint_env_state false $4 2>&1 \
     | tr '\r' '\n' | awk -f benchmarks/log_filter.awk >> $ROOT/$name.log
   local rc=${PIPESTATUS[0]}

@@ -58,3 +58,40 @@ def test_multi_handle_memory_keeps_the_rows_of_a_cut_run(tmp_path, monkeypatch):
         mh.main(["--handles", "100,500", "--baseline", "--out", str(out)])
     rec = json.loads(out.read_text())
     assert rec["complete"] is False and [r["handles"] for r in rec["results"]] == [0]
+
+
+def test_warp_stream_refcount_keeps_a_stream_registered_while_a_wrapper_lives():
+    """The probe's counted registration: two wrappers of one stream register it once, and it
+    stays registered until the last of them goes (a stale wrapper freed first no longer
+    removes the stream a newer one is capturing on)."""
+    import importlib.util
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "warp_stream_refcount.py"
+    spec = importlib.util.spec_from_file_location("warp_stream_refcount", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    class Core:  # warp's native map: no reference count
+        def __init__(self):
+            self.registered, self.calls = set(), []
+
+        def wp_cuda_stream_register(self, ctx, stream):
+            self.calls.append(("register", stream))
+            self.registered.add((ctx, stream))
+
+        def wp_cuda_stream_unregister(self, ctx, stream):
+            self.calls.append(("unregister", stream))
+            self.registered.discard((ctx, stream))
+
+    core = Core()
+    counts = mod.install(core)
+    core.wp_cuda_stream_register(7, 0xABC)  # stale wrapper
+    core.wp_cuda_stream_register(7, 0xABC)  # the current callback's wrapper
+    core.wp_cuda_stream_register(7, 0xDEF)  # another stream
+    core.wp_cuda_stream_unregister(7, 0xABC)  # the stale one is freed late
+    assert (7, 0xABC) in core.registered and counts[(7, 0xABC)] == 1
+    core.wp_cuda_stream_unregister(7, 0xABC)
+    assert (7, 0xABC) not in core.registered and (7, 0xDEF) in core.registered
+    assert core.calls == [("register", 0xABC), ("register", 0xDEF), ("unregister", 0xABC)]
+    core.wp_cuda_stream_unregister(7, 0x123)  # not registered through the counts: passed on
+    assert core.calls[-1] == ("unregister", 0x123) and not counts.get((7, 0x123))

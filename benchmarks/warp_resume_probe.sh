@@ -45,4 +45,4 @@ BUNDLER=$!
 wait "${PIDS[@]}"
 kill $BUNDLER 2>/dev/null
 bundle
-grep -h "^probe \|unknown stream\|final evaluation" $ROOT/*.log
+grep -h "^probe \|unknown stream\|final evaluation\|without CUDA graphs\|reference counted" $ROOT/*.log

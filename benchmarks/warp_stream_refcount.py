@@ -49,14 +49,11 @@ def install(core) -> Counter:
     def counted_unregister(ctx, stream):
         with lock:
             k = _key(ctx, stream)
-            if counts[k] <= 0:  # never registered through us: pass it on unchanged
-                counts.pop(k, None)
-                return unregister(ctx, stream)
-            counts[k] -= 1
-            if counts[k] == 0:
-                del counts[k]
-                return unregister(ctx, stream)
-        return None
+            if counts[k] > 1:  # another wrapper of this stream is alive: keep it registered
+                counts[k] -= 1
+                return None
+            counts.pop(k, None)  # the last wrapper (or one registered before `install`)
+            return unregister(ctx, stream)
 
     core.wp_cuda_stream_register = counted_register
     core.wp_cuda_stream_unregister = counted_unregister

@@ -11,6 +11,16 @@ import pytest
 AWK = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "log_filter.awk"
 
 
+def _load(name: str):
+    """benchmarks/NAME.py as a module (the folder is not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, AWK.parent / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 @pytest.mark.skipif(shutil.which("awk") is None, reason="no awk")
 def test_log_filter_keeps_evidence_once_and_counts_repeats():
     """skills_gpu.sh's filter drops warp's module-load lines, keeps every other line, and
@@ -36,14 +46,9 @@ def test_log_filter_keeps_evidence_once_and_counts_repeats():
 
 def test_multi_handle_memory_keeps_the_rows_of_a_cut_run(tmp_path, monkeypatch):
     """A run stopped by a time limit after its first row leaves that row on disk."""
-    import importlib.util
     import json
 
-    spec = importlib.util.spec_from_file_location(
-        "multi_handle_memory", AWK.parent / "multi_handle_memory.py"
-    )
-    mh = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mh)
+    mh = _load("multi_handle_memory")
     calls = []
 
     def fake_run(n, a):
@@ -64,12 +69,7 @@ def test_warp_stream_refcount_keeps_a_stream_registered_while_a_wrapper_lives():
     """The probe's counted registration: two wrappers of one stream register it once, and it
     stays registered until the last of them goes (a stale wrapper freed first no longer
     removes the stream a newer one is capturing on)."""
-    import importlib.util
-
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "warp_stream_refcount.py"
-    spec = importlib.util.spec_from_file_location("warp_stream_refcount", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _load("warp_stream_refcount")
 
     class Core:  # warp's native map: no reference count
         def __init__(self):

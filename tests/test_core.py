@@ -239,6 +239,14 @@ def test_with_warp_graph_mode_copies_the_task_under_another_mode():
         task.mjx_model
     )
     np.testing.assert_array_equal(other.mjx_model.body_mass, task.mjx_model.body_mass)
+
+    def heavier(model, keys):  # per-world randomisation builds on the model it is given
+        mass = model.body_mass[None] * (1.0 + jnp.arange(len(keys)))[:, None]
+        in_axes = jax.tree.map(lambda _: None, model).tree_replace({"body_mass": 0})
+        return model.tree_replace({"body_mass": mass}), in_axes
+
+    batched = VmapWrapper(other, heavier, num_worlds=2)  # e.g. the evaluator's worlds
+    assert batched._model_v.opt._impl.graph_mode == modes.NONE
     assert with_warp_graph_mode(task, "auto") is task
     mjx_task = _WarpTask("jax")
     assert with_warp_graph_mode(mjx_task, "none") is mjx_task  # MJX-jax has no graphs

@@ -21,11 +21,15 @@ WARP_GRAPH_MODES = ("auto", "warp", "warp_staged", "none")
 
 def put_model(m: mujoco.MjModel, impl: str, warp_graph_mode: str = "auto") -> mjx.Model:
     """`mjx.put_model(m, impl=impl)`, with MuJoCo Warp's CUDA-graph mode when impl='warp'."""
-    if warp_graph_mode not in WARP_GRAPH_MODES:
-        raise ConfigError(f"warp_graph_mode: {warp_graph_mode!r} is not one of {WARP_GRAPH_MODES}")
+    _check(warp_graph_mode)
     if impl != "warp" or warp_graph_mode == "auto":
         return mjx.put_model(m, impl=impl)
     return mjx.put_model(m, impl=impl, graph_mode=_mode(warp_graph_mode))
+
+
+def _check(warp_graph_mode: str) -> None:
+    if warp_graph_mode not in WARP_GRAPH_MODES:
+        raise ConfigError(f"warp_graph_mode: {warp_graph_mode!r} is not one of {WARP_GRAPH_MODES}")
 
 
 def _mode(warp_graph_mode: str):
@@ -40,8 +44,7 @@ def with_warp_graph_mode(env, warp_graph_mode: str):
     the mode is `auto`. The graph mode is static model data, so programs traced with the
     copy are separate programs (e.g. an evaluator without CUDA graphs beside a trainer with
     them)."""
-    if warp_graph_mode not in WARP_GRAPH_MODES:
-        raise ConfigError(f"warp_graph_mode: {warp_graph_mode!r} is not one of {WARP_GRAPH_MODES}")
+    _check(warp_graph_mode)
     base = env.unwrapped
     m = getattr(base, "mjx_model", None)
     if m is None or m.impl.value != "warp" or warp_graph_mode == "auto":

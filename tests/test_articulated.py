@@ -15,6 +15,7 @@ from envs_mjx.assets.articulated import (
     add_articulated,
     articulated_ids,
     make_handle,
+    make_handle_set,
     make_randomization_fn,
     sample_handle_grasps,
     sample_placement,
@@ -82,6 +83,29 @@ def _in(x, lo, hi, cover=0.03):
     assert np.all((x >= lo - 1e-6) & (x <= hi + 1e-6)), (x.min(), x.max(), lo, hi)
     # 1,000 uniform draws reach within 3% of both ends (P(miss) ~ 1e-13).
     assert x.min() < lo + cover * (hi - lo) and x.max() > hi - cover * (hi - lo)
+
+
+def test_set_grasps_on_threads_equal_the_serial_ones():
+    """The handle set's pre-grasps are sampled on a thread pool (`thread_map`); each handle
+    has its own seed, so the result equals the serial one, handle by handle, in order."""
+    from envs_mjx.assets._parallel import thread_map
+    from envs_mjx.skills.grasp_handle import _sample_set_grasps
+
+    hs = make_handle_set(6, 3, vertical=True)
+    threaded = _sample_set_grasps(hs, 16, seed=5)
+    seeds = np.random.SeedSequence(5).generate_state(6, dtype=np.uint32)
+    serial = [
+        sample_handle_grasps(h, 16, np.random.default_rng(int(s)))
+        for h, s in zip(hs.assets, seeds, strict=True)
+    ]
+    assert len(threaded) == 6
+    for a, b in zip(threaded, serial, strict=True):
+        assert len(a) == len(b) > 0
+        np.testing.assert_array_equal(a.pos, b.pos)
+        np.testing.assert_array_equal(a.rot, b.rot)
+    assert thread_map(lambda x: x * x, range(50), workers=4) == [x * x for x in range(50)]
+    with pytest.raises(ZeroDivisionError):
+        thread_map(lambda x: 1 // x, [1, 0, 2], workers=2)
 
 
 @pytest.mark.parametrize("kind", ["door", "drawer"])

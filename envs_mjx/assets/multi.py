@@ -50,6 +50,7 @@ from envs_mjx.assets._geometry import (
     primitive_to_mesh,
     quat_to_mat,
 )
+from envs_mjx.assets._parallel import thread_map
 from envs_mjx.assets.objects import ObjectAsset
 
 __all__ = [
@@ -413,9 +414,9 @@ def sample_set_grasps(objset: ObjectSet, n: int, seed: int):
     from envs_mjx.assets import objects
 
     seeds = np.random.SeedSequence(seed).generate_state(len(objset), dtype=np.uint32)
-    return [
-        objects.sample_antipodal_grasps(
-            collision_asset(objset, i), n, np.random.default_rng(int(s))
-        )
-        for i, s in enumerate(seeds)
-    ]
+    return thread_map(
+        lambda i: objects.sample_antipodal_grasps(
+            collision_asset(objset, i), n, np.random.default_rng(int(seeds[i]))
+        ),
+        range(len(seeds)),
+    )

@@ -3,6 +3,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -90,6 +94,25 @@ def test_sources_agree_on_joint_angles():
                           d.body("left_finger").xpos.copy()))
         for a, b in zip(*poses, strict=True):
             np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_gymnasium_source_leaves_no_temp_dirs():
+    """The PyPI Franka's wrapper model lives in one temp dir per process, removed at exit
+    (it used to leave one dir per model build in /tmp)."""
+    code = (
+        "import glob, tempfile\n"
+        "from envs_mjx.robots.panda.model import panda_spec\n"
+        "before = set(glob.glob(tempfile.gettempdir() + '/genjax_franka_*'))\n"
+        "for _ in range(3):\n"
+        "    spec, _ = panda_spec('gymnasium_robotics'); spec.compile()\n"
+        "new = set(glob.glob(tempfile.gettempdir() + '/genjax_franka_*')) - before\n"
+        "print(len(new), *new)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "GENJAX_QUIET_SOURCE": "1"})  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    count, *dirs = r.stdout.split()
+    assert count == "1" and not os.path.exists(dirs[0])
 
 
 def test_rotation_helpers_golden():

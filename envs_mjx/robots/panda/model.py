@@ -19,11 +19,13 @@ both sources (FK agrees to 1e-15 m); code still derives kinematics from the comp
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import functools
 import logging
 import os
 import pathlib
+import shutil
 import tempfile
 
 import mujoco
@@ -118,10 +120,13 @@ def resolve_source(source: str = "auto") -> PandaSource:
     raise RuntimeError("robot_source: no Franka model found (" + "; ".join(errors) + ")")
 
 
-def _load_gymnasium_spec(d: pathlib.Path) -> mujoco.MjSpec:
-    # chain.xml/assets.xml are <mujocoinclude> fragments; wrap them in a model of our own
-    # in a temp dir that links to the (possibly read-only) package folder.
+@functools.cache
+def _gymnasium_wrapper_xml(d: pathlib.Path) -> pathlib.Path:
+    """chain.xml/assets.xml are <mujocoinclude> fragments: a model of our own wrapping them,
+    in one temp dir per process (removed at exit) that links to the (possibly read-only)
+    package folder."""
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="genjax_franka_"))
+    atexit.register(shutil.rmtree, tmp, ignore_errors=True)
     (tmp / "franka_assets").symlink_to(d, target_is_directory=True)
     (tmp / "franka.xml").write_text(
         '<mujoco model="panda">\n'
@@ -131,7 +136,11 @@ def _load_gymnasium_spec(d: pathlib.Path) -> mujoco.MjSpec:
         "  </worldbody>\n"
         "</mujoco>\n"
     )
-    spec = mujoco.MjSpec.from_file(str(tmp / "franka.xml"))
+    return tmp / "franka.xml"
+
+
+def _load_gymnasium_spec(d: pathlib.Path) -> mujoco.MjSpec:
+    spec = mujoco.MjSpec.from_file(str(_gymnasium_wrapper_xml(d)))
     rename = {f"panda0_link{i}": f"link{i}" for i in range(8)}
     rename.update(panda0_leftfinger="left_finger", panda0_rightfinger="right_finger")
     for b in spec.bodies:

@@ -10,6 +10,8 @@
 # $OUT/skills.tar (each run's config.json, metrics.jsonl, eval.json, log_tail.txt), refreshed every
 # 20 s, and $OUT/exports.tar (each finished run's genjax.export folder; a DAgger student's
 # export, ~220 MB at full size, is over $OUT's limits: fetch it in pieces in later calls).
+# CKPT_OUT=1 also returns each run's newest checkpoint ($OUT/ckpt/NAME.tar); carried next
+# session in `.ckpt/`, the run resumes from it (a run longer than one session's device time).
 source benchmarks/gpu_setup.sh
 source benchmarks/warp_setup.sh
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
@@ -17,6 +19,8 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 SECS=${1:-540}; SPECS=${2:?"runs: NAME=SKILL [flags];..."}
 EVAL_S=${EVAL_S:-150}  # training stops this long before SECS for the final eval + export
 ROOT=/tmp/skills; mkdir -p $ROOT
+source benchmarks/ckpt_carry.sh
+ckpt_carry_in $ROOT .ckpt  # runs carried from an earlier session resume here
 bundle() {  # logs travel as their last 20 kB (a full one can pass $OUT's 16 MB per file)
   for d in $ROOT/*/; do [ -f $d/log.txt ] && tail -c 20000 $d/log.txt > $d/log_tail.txt; done
   (cd $ROOT && tar -cf $OUT/skills.tar.part $(ls -d */config.json */metrics.jsonl */eval.json \
@@ -54,3 +58,6 @@ for spec in "${RUNS[@]}"; do
   [ -f $ROOT/$name/eval.json ] && cat $ROOT/$name/eval.json | head -c 400 && echo
 done
 [ "${WARP_CACHE_OUT:-0}" = 1 ] && warp_cache_out
+if [ "${CKPT_OUT:-0}" = 1 ]; then
+  ckpt_carry_out $ROOT $OUT/ckpt $(for spec in "${RUNS[@]}"; do echo "${spec%%=*}"; done)
+fi

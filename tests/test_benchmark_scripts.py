@@ -95,3 +95,30 @@ def test_warp_stream_refcount_keeps_a_stream_registered_while_a_wrapper_lives():
     assert core.calls == [("register", 0xABC), ("register", 0xDEF), ("unregister", 0xABC)]
     core.wp_cuda_stream_unregister(7, 0x123)  # not registered through the counts: passed on
     assert core.calls[-1] == ("unregister", 0x123) and not counts.get((7, 0x123))
+
+
+@pytest.mark.skipif(shutil.which("bash") is None or shutil.which("tar") is None, reason="no bash/tar")
+def test_ckpt_carry_moves_the_newest_checkpoint_and_keeps_existing_runs(tmp_path):
+    """ckpt_carry.sh: a run's newest checkpoint (+ config, metrics) travels as NAME.tar and
+    unpacks into a fresh root; a run the root already holds is left as it is."""
+    root, dest, fresh = tmp_path / "root", tmp_path / "ckpt", tmp_path / "fresh"
+    run = root / "gh"
+    for step in ("25", "100", "50"):
+        (run / "checkpoints" / step).mkdir(parents=True)
+        (run / "checkpoints" / step / "state").write_text(step)
+    (run / "config.json").write_text("{}")
+    (run / "metrics.jsonl").write_text('{"update": 100}\n')
+    (fresh / "kept").mkdir(parents=True)
+    (fresh / "kept" / "config.json").write_text("mine")
+    script = AWK.parent / "ckpt_carry.sh"
+    sh = (f"source {script}; ckpt_carry_out {root} {dest} gh nothing_here; "
+          f"mkdir -p {tmp_path}/other/kept && echo theirs > {tmp_path}/other/kept/config.json && "
+          f"(cd {tmp_path}/other && tar -cf {dest}/kept.tar kept/config.json); "
+          f"ckpt_carry_in {fresh} {dest}")  # fmt: skip
+    out = subprocess.run(["bash", "-c", sh], capture_output=True, text=True, check=True).stdout
+    assert "carried out: gh (checkpoint 100)" in out
+    assert sorted(p.name for p in dest.iterdir()) == ["gh.tar", "kept.tar"]
+    assert sorted(p.name for p in (fresh / "gh" / "checkpoints").iterdir()) == ["100"]
+    assert (fresh / "gh" / "checkpoints" / "100" / "state").read_text() == "100"
+    assert (fresh / "gh" / "metrics.jsonl").read_text() == '{"update": 100}\n'
+    assert (fresh / "kept" / "config.json").read_text() == "mine"

@@ -122,3 +122,18 @@ def test_ckpt_carry_moves_the_newest_checkpoint_and_keeps_existing_runs(tmp_path
     assert (fresh / "gh" / "checkpoints" / "100" / "state").read_text() == "100"
     assert (fresh / "gh" / "metrics.jsonl").read_text() == '{"update": 100}\n'
     assert (fresh / "kept" / "config.json").read_text() == "mine"
+
+
+def test_asset_sampling_benchmark_checks_threads_against_serial(tmp_path):
+    """asset_sampling.py times the same handle set serial and on threads and reports
+    whether the grasps are identical (they must be: per-handle seeds)."""
+    import json
+
+    out = tmp_path / "a.json"
+    report = _load("asset_sampling").main(
+        ["--handles", "3", "--grasps", "8", "--workers", "2", "--json", str(out)]
+    )
+    assert report["handles"] == 3 and report["serial_s"] > 0
+    assert [r["workers"] for r in report["rows"]] == [2]
+    assert report["rows"][0]["identical_to_serial"] is True
+    assert json.loads(out.read_text())["rows"] == report["rows"]

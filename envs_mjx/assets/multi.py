@@ -50,7 +50,7 @@ from envs_mjx.assets._geometry import (
     primitive_to_mesh,
     quat_to_mat,
 )
-from envs_mjx.assets._parallel import thread_map
+from envs_mjx.assets._parallel import seeded_thread_map
 from envs_mjx.assets.objects import ObjectAsset
 
 __all__ = [
@@ -413,10 +413,8 @@ def sample_set_grasps(objset: ObjectSet, n: int, seed: int):
     object's collision hulls: list of `Grasps`, one per object (object frame)."""
     from envs_mjx.assets import objects
 
-    seeds = np.random.SeedSequence(seed).generate_state(len(objset), dtype=np.uint32)
-    return thread_map(
-        lambda i: objects.sample_antipodal_grasps(
-            collision_asset(objset, i), n, np.random.default_rng(int(seeds[i]))
-        ),
-        range(len(seeds)),
+    return seeded_thread_map(
+        lambda i, rng: objects.sample_antipodal_grasps(collision_asset(objset, i), n, rng),
+        range(len(objset)),
+        seed,
     )

@@ -35,7 +35,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs_mjx.assets._grasps import grasp_check_line
-from envs_mjx.assets._parallel import thread_map
+from envs_mjx.assets._parallel import seeded_thread_map
 from envs_mjx.assets.articulated import (
     ArticulatedConfig,
     HandleLayout,
@@ -293,11 +293,7 @@ def _hash_file(tag: str, parts) -> str:
 
 def _sample_set_grasps(handle_set, n: int, seed: int):
     """Antipodal pre-grasps (up to `n`) of every handle of the set: list of `Grasps`."""
-    seeds = np.random.SeedSequence(seed).generate_state(len(handle_set), dtype=np.uint32)
-    return thread_map(
-        lambda hs: sample_handle_grasps(hs[0], n, np.random.default_rng(int(hs[1]))),
-        zip(handle_set.assets, seeds, strict=True),
-    )
+    return seeded_thread_map(lambda h, rng: sample_handle_grasps(h, n, rng), handle_set.assets, seed)
 
 
 def _part_signature(handle) -> list:

@@ -16,7 +16,10 @@ os.environ.setdefault("GENJAX_CACHE", os.path.join(tempfile.gettempdir(), "genja
 import jax  # noqa: E402
 
 # Identical programs compiled twice in the suite (e.g. a resumed training run) hit this cache.
-jax.config.update("jax_compilation_cache_dir", os.path.join(os.environ["GENJAX_CACHE"], "xla"))
+# One per pytest-xdist worker: JAX writes entries in place, unlocked, so a worker could read
+# another's half-written one.
+_XLA = "xla" + (f"-{os.environ['PYTEST_XDIST_WORKER']}" if "PYTEST_XDIST_WORKER" in os.environ else "")
+jax.config.update("jax_compilation_cache_dir", os.path.join(os.environ["GENJAX_CACHE"], _XLA))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
 
 

@@ -97,15 +97,16 @@ def test_sources_agree_on_joint_angles():
 
 
 def test_gymnasium_source_leaves_no_temp_dirs():
-    """The PyPI Franka's wrapper model lives in one temp dir per process, removed at exit
-    (it used to leave one dir per model build in /tmp)."""
+    """The PyPI Franka's wrapper model lives in one temp dir per process (named by its pid, so
+    other processes' dirs, e.g. parallel test workers', do not count), removed at exit (it
+    used to leave one dir per model build in /tmp)."""
     code = (
-        "import glob, tempfile\n"
+        "import glob, os, tempfile\n"
         "from envs_mjx.robots.panda.model import panda_spec\n"
-        "before = set(glob.glob(tempfile.gettempdir() + '/genjax_franka_*'))\n"
+        "before = set(glob.glob(f'{tempfile.gettempdir()}/genjax_franka_{os.getpid()}_*'))\n"
         "for _ in range(3):\n"
         "    spec, _ = panda_spec('gymnasium_robotics'); spec.compile()\n"
-        "new = set(glob.glob(tempfile.gettempdir() + '/genjax_franka_*')) - before\n"
+        "new = set(glob.glob(f'{tempfile.gettempdir()}/genjax_franka_{os.getpid()}_*')) - before\n"
         "print(len(new), *new)\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,

@@ -125,7 +125,7 @@ def _gymnasium_wrapper_xml(d: pathlib.Path) -> pathlib.Path:
     """chain.xml/assets.xml are <mujocoinclude> fragments: a model of our own wrapping them,
     in one temp dir per process (removed at exit) that links to the (possibly read-only)
     package folder."""
-    tmp = pathlib.Path(tempfile.mkdtemp(prefix="genjax_franka_"))
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix=f"genjax_franka_{os.getpid()}_"))
     atexit.register(shutil.rmtree, tmp, ignore_errors=True)
     (tmp / "franka_assets").symlink_to(d, target_is_directory=True)
     (tmp / "franka.xml").write_text(

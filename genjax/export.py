@@ -6,7 +6,10 @@ An export directory holds
     installed jaxlib can, CUDA;
   * `weights.safetensors` - the same weights and normaliser statistics as plain tensors;
   * `policy.json` - sizes, layer order, activation, normaliser statistics, versions,
-    caller metadata.
+    caller metadata, and the sha256 of the other two files.
+Each file is written atomically (temp file + rename) and `policy.json` last, so an export
+interrupted while it replaces an older one leaves whole files that `load_policy` finds do
+not belong together (a clear error, never a policy mixed from two exports).
 `load_policy` imports only jax, numpy, json and safetensors (never Flax or `genjax.rl`),
 so the CPU deployment adapter and other processes can run a policy with no trainer code.
 It deserialises the exported program and falls back to a pure-jax MLP rebuilt from the
@@ -15,6 +18,7 @@ safetensors weights when that fails (other jax version, unsupported platform).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import warnings
@@ -24,6 +28,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from genjax.atomic import write_bytes
 
 FORMAT_VERSION = 1
 EXPORTED_FILE = "policy.jaxexport"
@@ -73,7 +79,7 @@ def export_policy(
     """
     import dataclasses
 
-    from safetensors.numpy import save_file
+    from safetensors.numpy import save
 
     from genjax.rl.ppo.networks import make_ppo_networks
 
@@ -100,8 +106,8 @@ def export_policy(
             warnings.warn(f"export: {e}; writing weights only", stacklevel=2)
             exported, used = None, ()
         else:
-            with open(os.path.join(out_dir, EXPORTED_FILE), "wb") as f:
-                f.write(blob)
+            blob = bytes(blob)
+            write_bytes(os.path.join(out_dir, EXPORTED_FILE), blob)
 
     p = params["params"]
     layers = sorted(p["mlp"], key=lambda name: int(name.rsplit("_", 1)[1]))
@@ -112,7 +118,11 @@ def export_policy(
     mean = np.asarray(normaliser.mean, np.float32)
     var = np.asarray(normaliser.var, np.float32)
     tensors["obs_norm.mean"], tensors["obs_norm.var"] = mean, var
-    save_file(tensors, os.path.join(out_dir, WEIGHTS_FILE))
+    weights = save(tensors)
+    write_bytes(os.path.join(out_dir, WEIGHTS_FILE), weights)
+    sha256 = {WEIGHTS_FILE: hashlib.sha256(weights).hexdigest()}
+    if exported is not None:
+        sha256[EXPORTED_FILE] = hashlib.sha256(blob).hexdigest()
 
     obs_clip = float(network_config.obs_clip)
     config = {
@@ -136,10 +146,23 @@ def export_policy(
         "platforms": list(used),
         "versions": _versions(),
         "metadata": metadata or {},
+        "sha256": sha256,
     }
-    with open(os.path.join(out_dir, CONFIG_FILE), "w") as f:
-        json.dump(config, f, indent=2)
+    write_bytes(os.path.join(out_dir, CONFIG_FILE), json.dumps(config, indent=2).encode())
     return out_dir
+
+
+def _checked(directory: str, name: str, config: dict) -> str:
+    """The path of export file `name`, after checking it is the one `policy.json` names
+    (exports written before the hashes were recorded are taken as they are)."""
+    path = os.path.join(directory, name)
+    want = config.get("sha256", {}).get(name)
+    if want is not None:
+        with open(path, "rb") as f:
+            if hashlib.sha256(f.read()).hexdigest() != want:
+                raise ValueError(f"{name}: not the file policy.json of {directory} was written "
+                                 "with (an interrupted export over an older one?): export again")  # fmt: skip
+    return path
 
 
 class LoadedPolicy:
@@ -221,9 +244,9 @@ def load_policy(directory: str | os.PathLike, prefer: str = "exported") -> Loade
     reason = "prefer='weights'" if prefer == "weights" else "no exported program in the export"
     if prefer == "exported" and config.get("exported_file"):
         try:
-            fn = _from_exported(os.path.join(directory, config["exported_file"]), config)
+            fn = _from_exported(_checked(directory, config["exported_file"], config), config)
             return LoadedPolicy(fn, "exported", config)
         except Exception as e:  # noqa: BLE001 - any deserialisation/platform failure -> weights
             reason = f"{type(e).__name__}: {e}"
-    fn = _from_weights(os.path.join(directory, WEIGHTS_FILE), config)
+    fn = _from_weights(_checked(directory, WEIGHTS_FILE, config), config)
     return LoadedPolicy(fn, "weights", config, fallback_reason=reason)

@@ -72,6 +72,38 @@ def test_fallback_when_exported_program_is_corrupt(exported, tmp_path):
     assert np.max(np.abs(np.asarray(policy(obs)) - expected)) < 1e-5
 
 
+def test_interrupted_export_over_an_older_one_is_refused(exported, tmp_path, monkeypatch):
+    """Each file is replaced whole and `policy.json` (with the others' sha256) last: a second
+    export killed before its `policy.json` leaves the first one's config beside the second
+    one's weights and program, and loading refuses the mix instead of running it."""
+    import shutil
+
+    import genjax.export as E
+
+    out, obs, expected = exported
+    run = tmp_path / "export"
+    shutil.copytree(out, run)
+    config = NetworkConfig(policy_hidden=(32, 16), value_hidden=(8,))
+    params = make_ppo_networks(OBS, ACT, config).init(jax.random.PRNGKey(4))  # other weights
+    real = E.write_bytes
+
+    def killed_at_config(path, data):
+        if os.path.basename(path) == "policy.json":
+            raise KeyboardInterrupt  # the job is killed here
+        real(path, data)
+
+    monkeypatch.setattr(E, "write_bytes", killed_at_config)
+    with pytest.raises(KeyboardInterrupt):
+        export_policy(run, params["policy"], init_stats(OBS), config, OBS, ACT)
+    assert sorted(os.listdir(run)) == sorted(os.listdir(out))  # no temp files left
+    for prefer in ("exported", "weights"):
+        with pytest.raises(ValueError, match="weights.safetensors: not the file policy.json"):
+            load_policy(run, prefer=prefer)
+    monkeypatch.setattr(E, "write_bytes", real)  # the export run again completes and loads
+    export_policy(run, params["policy"], init_stats(OBS), config, OBS, ACT)
+    assert load_policy(run).backend == "exported"
+
+
 def test_load_policy_without_flax_or_trainer(exported, tmp_path):
     out, obs, expected = exported
     np.save(tmp_path / "obs.npy", obs)

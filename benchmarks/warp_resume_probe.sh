@@ -9,11 +9,13 @@
 # probe Warp's own graphs on resume with `warp`, e.g. "w:on:warp;w_rc:on:warp+refcount".
 # Usage (device tool): bash benchmarks/warp_resume_probe.sh 60 "auto_cache:on:auto;staged:on:warp_staged"
 # Returns $OUT/probe.tar (each probe's log, metrics.jsonl, eval.json) and prints one line per launch.
+# Run again on the same warm machine, a probe whose fresh leg left checkpoints only resumes
+# (a call cut by its time limit mid-way); WARP_CACHE_OUT=1 returns warp's kernel cache.
 source benchmarks/gpu_setup.sh
 source benchmarks/warp_setup.sh
 export PYTHONUNBUFFERED=1
 SECS=${1:-60}; SPECS=${2:?"probes: NAME:CACHE:GRAPH_MODE;..."}
-ROOT=/tmp/probe; mkdir -p $ROOT
+ROOT=${PROBE_ROOT:-/tmp/probe}; mkdir -p $ROOT
 launch() {  # NAME CACHE MODE [--resume]
   local name=$1 cache=$2 mode=$3 t0=$(date +%s)
   if [ "$cache" = on ]; then
@@ -33,7 +35,9 @@ IFS=';' read -ra PROBES <<< "$SPECS"
 PIDS=()
 for spec in "${PROBES[@]}"; do
   IFS=: read -r name cache mode <<< "$spec"
-  ( launch "$name" "$cache" "$mode"; launch "$name" "$cache" "$mode" --resume ) &
+  # A probe whose fresh leg checkpointed in an earlier call on this machine only resumes.
+  ( [ -d $ROOT/$name/checkpoints ] || launch "$name" "$cache" "$mode"
+    launch "$name" "$cache" "$mode" --resume ) &
   PIDS+=($!)
 done
 bundle() {
@@ -45,4 +49,5 @@ BUNDLER=$!
 wait "${PIDS[@]}"
 kill $BUNDLER 2>/dev/null
 bundle
+[ "${WARP_CACHE_OUT:-0}" = 1 ] && warp_cache_out
 grep -h "^probe \|unknown stream\|final evaluation\|without CUDA graphs\|reference counted" $ROOT/*.log

@@ -137,3 +137,41 @@ def test_asset_sampling_benchmark_checks_threads_against_serial(tmp_path):
     assert [r["workers"] for r in report["rows"]] == [2]
     assert report["rows"][0]["identical_to_serial"] is True
     assert json.loads(out.read_text())["rows"] == report["rows"]
+
+
+@pytest.mark.skipif(shutil.which("bash") is None or shutil.which("tar") is None, reason="no bash/tar")
+def test_resume_probe_second_call_only_resumes_probes_that_checkpointed(tmp_path):
+    """warp_resume_probe.sh run again on the same machine (its first call cut by the time
+    limit): a probe whose fresh leg left checkpoints only resumes; one without starts fresh.
+    The GPU setup scripts and `python3` are stand-ins that log each launch."""
+    bench = tmp_path / "benchmarks"
+    bench.mkdir()
+    shutil.copy(AWK.parent / "warp_resume_probe.sh", bench)
+    shutil.copy(AWK, bench)
+    (bench / "gpu_setup.sh").write_text("mkdir -p $OUT\n")
+    (bench / "warp_setup.sh").write_text("warp_cache_out() { echo cache out; }\n")
+    fake = tmp_path / "bin" / "python3"
+    fake.parent.mkdir()
+    # logs "NAME fresh|resume"; a fresh leg checkpoints only when told to (NAME in CKPT)
+    fake.write_text(
+        "#!/bin/bash\nout=''; leg=fresh\n"
+        'while [ $# -gt 0 ]; do [ "$1" = --out ] && out=$2; [ "$1" = --resume ] && leg=resume; shift; done\n'
+        'echo "$(basename $out) $leg" >> "$LAUNCHES"\n'
+        'case " $CKPT " in *" $(basename $out) "*) mkdir -p $out/checkpoints/5;; esac\n'
+    )  # fmt: skip
+    fake.chmod(0o755)
+    env = {"PATH": f"{fake.parent}:/usr/bin:/bin", "OUT": str(tmp_path / "out"),
+           "PROBE_ROOT": str(tmp_path / "probe"), "LAUNCHES": str(tmp_path / "launches"),
+           "CKPT": "a"}  # fmt: skip
+
+    def call():
+        subprocess.run(["bash", "benchmarks/warp_resume_probe.sh", "1", "a:on:auto;b:off:warp"],
+                       cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, check=True)  # fmt: skip (its bundler's sleep outlives it)
+        launches = sorted((tmp_path / "launches").read_text().split("\n")[:-1])
+        (tmp_path / "launches").unlink()
+        return launches
+
+    assert call() == ["a fresh", "a resume", "b fresh", "b resume"]
+    assert call() == ["a resume", "b fresh", "b resume"]  # a checkpointed, b did not
+    assert (tmp_path / "out" / "probe.tar").is_file()

@@ -1075,14 +1075,25 @@ class RobosuiteScene:
         self.env.close()
 
 
+def pipeline(scene: RobosuiteScene, policy, backend: str = "cached", noise: float = 0.0):
+    """The PSL pipeline `run` (`genjax psl --task robosuite:...`) steps `scene` with: the
+    task's stage timeout, start-state rises and goal rises."""
+    from envs_mjx.core import stages as S
+    from genjax.deploy.plan.pipeline import PSLPipeline
+
+    timeout = scene.spec.stage_timeout or S.STAGE_TIMEOUT
+    # nut tasks: after a place the open fingers straddle the peg (its top ~10 cm up)
+    retreat = 5 if scene.spec.nuts else 3
+    return PSLPipeline(scene, policy, backend=backend, noise=noise, retreat=retreat,
+                       timeout=timeout, goal_rise=(0.02, 0.05), retreat_more=3)  # fmt: skip
+
+
 def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str = "scripted",
         video: str | None = None, backend: str = "cached", log=None) -> dict:  # fmt: skip
     """`episodes` PSL episodes of robosuite:`task` (sequentially, one peer process); returns
     the JSON-able summary `genjax psl` prints."""
     import time
 
-    from envs_mjx.core import stages as S
-    from genjax.deploy.plan.pipeline import PSLPipeline
     from genjax.deploy.replay import _VideoWriter
 
     loaded = None
@@ -1092,9 +1103,6 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
         loaded = L.load_skills(skills, L.task_skills(TASKS[task], backend))
     scene = RobosuiteScene(task, seed=seed, video=(240, 320) if video else None)
     try:
-        timeout = scene.spec.stage_timeout or S.STAGE_TIMEOUT
-        # nut tasks: after a place the open fingers straddle the peg (its top ~10 cm up)
-        retreat = 5 if scene.spec.nuts else 3
         if loaded is None:
             policy = scripted_policy(task)
             label = f"scripted (genjax.deploy.plan.robosuite_scene.scripted_policy({task!r}))"
@@ -1102,9 +1110,7 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
             scene.wrist = L.wrist_request(loaded)
             policy = L.LearnedLocalPolicy(loaded, L.student_kinematics(scene.kinematics))
             label = f"learned ({skills}: {', '.join(loaded)})"
-        pipe = PSLPipeline(scene, policy, backend=backend, noise=noise,
-                           retreat=retreat, timeout=timeout, goal_rise=(0.02, 0.05),
-                           retreat_more=3)  # fmt: skip
+        pipe = pipeline(scene, policy, backend, noise)
         reports, logs, t0 = [], [], time.perf_counter()
         for i in range(episodes):
             scene.record, scene.video_frames = bool(video) and i == 0, []

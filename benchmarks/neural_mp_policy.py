@@ -12,6 +12,10 @@
 
   python benchmarks/neural_mp_policy.py --json OUT.json              # GPU, full size
   python benchmarks/neural_mp_policy.py --small --json OUT.json      # CPU smoke (< 2 min)
+* FPS alone (`--fps-only IMPL[:WARPS],...`): the SA1 farthest point sampling of one TTO
+  step (N rollouts x the model's cloud -> its SA1 centres) repeated T times in one jitted
+  `lax.scan` (the cloud moves a little each time), per implementation, all in one process:
+  the share of a TTO plan that FPS is.
 """
 
 from __future__ import annotations
@@ -86,6 +90,59 @@ def bench_tto(cfg: PolicyConfig, params, tto: TTOConfig, kind: str, repeats: int
         "plan_s_best": float(np.min(times)),
         "plan_s_all": [round(t, 4) for t in times],
         "policy_steps_per_s": tto.num_rollouts * tto.max_steps / float(np.median(times)),
+    }
+
+
+def _fps_scan(x, num_centres: int, calls: int, impl: str, num_warps):
+    """`calls` FPS calls over x [B, N, 3] moved by 1e-3 m more each call: (sum, last idx)."""
+    from genjax.nets.pointnet2 import farthest_point_sampling_batched
+
+    def body(acc, t):
+        idx = farthest_point_sampling_batched(x + 1e-3 * t, num_centres, impl, num_warps)
+        return acc + jnp.sum(idx), idx
+
+    acc, idx = jax.lax.scan(body, jnp.int32(0), jnp.arange(calls, dtype=jnp.float32))
+    return acc, idx[-1]
+
+
+def bench_fps(cfg: PolicyConfig, tto: TTOConfig, specs: str, repeats: int) -> dict:
+    """Seconds per `tto.max_steps` SA1 FPS calls over [num_rollouts, num_points, 3], median
+    of `repeats` timed calls after two warm-ups, for each "impl[:num_warps]" in `specs`;
+    also whether each gives the first spec's indices (of the last call)."""
+    rng = np.random.default_rng(0)
+    cloud = jnp.asarray(rng.uniform(-1, 1, (tto.num_rollouts, cfg.num_points, 3)), jnp.float32)
+    rows, first = {}, None
+    for spec in specs.split(","):
+        impl, _, warps = spec.partition(":")
+        nw = int(warps) if warps else None
+
+        fn = jax.jit(
+            lambda x, impl=impl, nw=nw: _fps_scan(x, cfg.sa1_centres, tto.max_steps, impl, nw)
+        )
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(cloud))
+        compile_s = time.perf_counter() - t0
+        jax.block_until_ready(fn(cloud))
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            _, idx = jax.block_until_ready(fn(cloud))
+            times.append(time.perf_counter() - t0)
+        idx = np.asarray(idx)
+        first = idx if first is None else first
+        rows[spec] = {
+            "compile_plus_first_s": round(compile_s, 3),
+            "s_median": float(np.median(times)),
+            "s_all": [round(t, 5) for t in times],
+            "same_indices_as_first": bool(np.array_equal(idx, first)),
+        }
+        print(f"fps {spec}: {rows[spec]['s_median']:.4f} s per {tto.max_steps} calls", flush=True)
+    return {
+        "batch": tto.num_rollouts,
+        "num_points": cfg.num_points,
+        "num_centres": cfg.sa1_centres,
+        "calls": tto.max_steps,
+        "rows": rows,
     }
 
 
@@ -174,8 +231,15 @@ def main() -> int:
     ap.add_argument(
         "--fps",
         default="jax",
-        choices=("jax", "pallas", "auto"),
+        choices=("jax", "pallas", "pallas_load", "auto"),
         help="farthest point sampling implementation (PolicyConfig.fps_impl)",
+    )
+    ap.add_argument(
+        "--fps-only",
+        default=None,
+        metavar="IMPL[:WARPS],...",
+        help="time only the SA1 FPS of a TTO plan per implementation (e.g. "
+        "'pallas,pallas_load,pallas_load:8') and exit",
     )
     ap.add_argument("--skip-train", action="store_true")
     ap.add_argument("--json", default=None, help="write the result here (atomically)")
@@ -222,6 +286,10 @@ def main() -> int:
         if args.json:
             write_json(args.json, out)
 
+    if args.fps_only:
+        out["fps"] = bench_fps(cfg, tto, args.fps_only, args.repeats or (2 if small else 5))
+        write()
+        return 0
     out["tto"] = bench_tto(cfg, params, tto, kind, args.repeats or (2 if small else 5))
     write()  # partial results survive a lost machine
     if not args.skip_train:

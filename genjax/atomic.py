@@ -7,6 +7,7 @@ job) sees the old file or the new one, never a torn one. A failed write removes 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -40,6 +41,29 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
         pass
     finally:
         os.close(dfd)
+
+
+def sha256_hex(data: bytes) -> str:
+    """The sha256 of `data`, as exports record each of their files in their config file."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def read_verified(directory: str | os.PathLike, name: str, record: dict, config_file: str) -> bytes:
+    """The bytes of export file `directory/name`, checked against the sha256 its config file
+    (`config_file`, parsed as `record`) recorded for it: every file of an export is replaced
+    whole and the config file last, so an export killed while it replaces an older one leaves
+    files that do not belong together, and reading one fails with a one-line error instead of
+    mixing two exports. Files of exports written before the hashes were recorded are taken
+    as they are."""
+    with open(os.path.join(directory, name), "rb") as f:
+        data = f.read()
+    want = record.get("sha256", {}).get(name)
+    if want is not None and sha256_hex(data) != want:
+        raise ValueError(
+            f"{name}: not the file {config_file} of {os.fspath(directory)} was written with "
+            "(an interrupted export over an older one?): export again"
+        )
+    return data
 
 
 def write_json(path: str | os.PathLike, obj: Any, indent: int = 2) -> None:

@@ -18,7 +18,6 @@ safetensors weights when that fails (other jax version, unsupported platform).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import warnings
@@ -29,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from genjax.atomic import write_bytes
+from genjax.atomic import read_verified, sha256_hex, write_bytes
 
 FORMAT_VERSION = 1
 EXPORTED_FILE = "policy.jaxexport"
@@ -120,9 +119,9 @@ def export_policy(
     tensors["obs_norm.mean"], tensors["obs_norm.var"] = mean, var
     weights = save(tensors)
     write_bytes(os.path.join(out_dir, WEIGHTS_FILE), weights)
-    sha256 = {WEIGHTS_FILE: hashlib.sha256(weights).hexdigest()}
+    sha256 = {WEIGHTS_FILE: sha256_hex(weights)}
     if exported is not None:
-        sha256[EXPORTED_FILE] = hashlib.sha256(blob).hexdigest()
+        sha256[EXPORTED_FILE] = sha256_hex(blob)
 
     obs_clip = float(network_config.obs_clip)
     config = {
@@ -150,19 +149,6 @@ def export_policy(
     }
     write_bytes(os.path.join(out_dir, CONFIG_FILE), json.dumps(config, indent=2).encode())
     return out_dir
-
-
-def _checked(directory: str, name: str, config: dict) -> str:
-    """The path of export file `name`, after checking it is the one `policy.json` names
-    (exports written before the hashes were recorded are taken as they are)."""
-    path = os.path.join(directory, name)
-    want = config.get("sha256", {}).get(name)
-    if want is not None:
-        with open(path, "rb") as f:
-            if hashlib.sha256(f.read()).hexdigest() != want:
-                raise ValueError(f"{name}: not the file policy.json of {directory} was written "
-                                 "with (an interrupted export over an older one?): export again")  # fmt: skip
-    return path
 
 
 class LoadedPolicy:
@@ -193,9 +179,8 @@ def _platform() -> str:
     return {"gpu": "cuda"}.get(plat, plat)
 
 
-def _from_exported(path: str, config: dict) -> Callable[[jax.Array], jax.Array]:
-    with open(path, "rb") as f:
-        exported = jax.export.deserialize(bytearray(f.read()))
+def _from_exported(blob: bytes, config: dict) -> Callable[[jax.Array], jax.Array]:
+    exported = jax.export.deserialize(bytearray(blob))
     if _platform() not in exported.platforms:
         raise RuntimeError(f"exported for {exported.platforms}, running on {_platform()}")
     fn = jax.jit(exported.call)
@@ -203,10 +188,10 @@ def _from_exported(path: str, config: dict) -> Callable[[jax.Array], jax.Array]:
     return fn
 
 
-def _from_weights(path: str, config: dict) -> Callable[[jax.Array], jax.Array]:
-    from safetensors.numpy import load_file
+def _from_weights(blob: bytes, config: dict) -> Callable[[jax.Array], jax.Array]:
+    from safetensors.numpy import load
 
-    w = {k: jnp.asarray(v) for k, v in load_file(path).items()}
+    w = {k: jnp.asarray(v) for k, v in load(blob).items()}
     act = _ACTIVATIONS[config["activation"]]
     layers = [(w[f"{n}.kernel"], w[f"{n}.bias"]) for n in config["layers"]]
     mean, var = w["obs_norm.mean"], w["obs_norm.var"]
@@ -244,9 +229,10 @@ def load_policy(directory: str | os.PathLike, prefer: str = "exported") -> Loade
     reason = "prefer='weights'" if prefer == "weights" else "no exported program in the export"
     if prefer == "exported" and config.get("exported_file"):
         try:
-            fn = _from_exported(_checked(directory, config["exported_file"], config), config)
+            blob = read_verified(directory, config["exported_file"], config, CONFIG_FILE)
+            fn = _from_exported(blob, config)
             return LoadedPolicy(fn, "exported", config)
         except Exception as e:  # noqa: BLE001 - any deserialisation/platform failure -> weights
             reason = f"{type(e).__name__}: {e}"
-    fn = _from_weights(_checked(directory, WEIGHTS_FILE, config), config)
+    fn = _from_weights(read_verified(directory, WEIGHTS_FILE, config, CONFIG_FILE), config)
     return LoadedPolicy(fn, "weights", config, fallback_reason=reason)

@@ -175,3 +175,23 @@ def test_resume_probe_second_call_only_resumes_probes_that_checkpointed(tmp_path
     assert call() == ["a fresh", "a resume", "b fresh", "b resume"]
     assert call() == ["a resume", "b fresh", "b resume"]  # a checkpointed, b did not
     assert (tmp_path / "out" / "probe.tar").is_file()
+
+
+def test_neural_mp_fps_only_benchmark_times_each_kernel_and_checks_indices(tmp_path):
+    """`neural_mp_policy.py --fps-only`: one row per implementation (interpreted Pallas on
+    CPU), each with its timings and whether it gives the first row's indices."""
+    import json
+    import sys
+
+    out = tmp_path / "fps.json"
+    subprocess.run(
+        [sys.executable, str(AWK.parent / "neural_mp_policy.py"), "--small", "--fps-only",
+         "jax,pallas,pallas_load", "--repeats", "1", "--json", str(out)],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    fps = json.loads(out.read_text())["fps"]
+    assert list(fps["rows"]) == ["jax", "pallas", "pallas_load"]
+    assert (fps["batch"], fps["num_centres"], fps["calls"]) == (8, 16, 10)
+    for row in fps["rows"].values():
+        assert row["same_indices_as_first"] is True and len(row["s_all"]) == 1
+        assert row["s_median"] > 0

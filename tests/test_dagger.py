@@ -239,6 +239,39 @@ def test_checkpoint_resume_and_export(tmp_path, toy_run):
     assert np.abs(want).max() <= 1.0
 
 
+def test_interrupted_student_export_over_an_older_one_is_refused(tmp_path, toy_run, monkeypatch):
+    """student.json is written last with the sha256 of the program and the weights: an
+    export killed before it leaves the older student.json beside newer files, and loading
+    refuses the mix (both ways) instead of running it; exporting again repairs it."""
+    import os
+
+    import genjax.imitation.dagger as D
+
+    d, res, _, _ = toy_run
+    out = str(tmp_path / "student")
+    export_student(out, d.student, res.params, TOY.network, platforms=("cpu",))
+    other = jax.tree.map(lambda x: x + 0.01, res.params)
+    real = D.write_bytes
+
+    def killed_at_config(path, data):
+        if os.path.basename(path) == D.STUDENT_CONFIG:
+            raise KeyboardInterrupt  # the job is killed here
+        real(path, data)
+
+    monkeypatch.setattr(D, "write_bytes", killed_at_config)
+    with pytest.raises(KeyboardInterrupt):
+        export_student(out, d.student, other, TOY.network, platforms=("cpu",))
+    for prefer in ("exported", "weights"):
+        with pytest.raises(ValueError, match="student.safetensors: not the file student.json"):
+            load_student(out, prefer=prefer)
+    monkeypatch.setattr(D, "write_bytes", real)
+    export_student(out, d.student, other, TOY.network, platforms=("cpu",))
+    image = jax.random.uniform(jax.random.PRNGKey(0), (2, 16, 16, 3))
+    proprio = jax.random.normal(jax.random.PRNGKey(1), (2, 4))
+    want = np.asarray(d.student.make_inference_fn(other)(image, proprio))
+    np.testing.assert_allclose(np.asarray(load_student(out)(image, proprio)), want, atol=1e-5)
+
+
 def test_max_seconds_stops_early_then_evaluates_and_checkpoints(tmp_path, toy_run):
     d, _, _, _ = toy_run
     # A budget of 1e-9 s is spent by the first iteration: the run stops there, evaluates and

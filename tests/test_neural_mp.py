@@ -4,6 +4,7 @@ checkpoint resume and export round trip (small widths)."""
 from __future__ import annotations
 
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -266,6 +267,30 @@ def test_export_round_trip(tiny, tmp_path):
     assert got[1].shape == (3, cfg.num_modes, 7) and got[3].shape == e.shape
     for a, b in zip(got, want, strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+def test_interrupted_export_over_an_older_one_is_refused(tiny, tmp_path, monkeypatch):
+    """policy.json goes last with the sha256 of the others: a second export killed before
+    it leaves the first one's policy.json beside the second one's weights, and loading
+    refuses the mix instead of running it."""
+    import genjax.neural_mp.export as E
+
+    cfg, params0 = tiny
+    out = str(tmp_path / "export")
+    E.export_policy(out, params0, cfg, "spheres", platforms=("cpu",))
+    real = E.write_bytes
+
+    def killed_at_config(path, data):
+        if os.path.basename(path) == E.CONFIG_FILE:
+            raise KeyboardInterrupt
+        real(path, data)
+
+    monkeypatch.setattr(E, "write_bytes", killed_at_config)
+    with pytest.raises(KeyboardInterrupt):
+        E.export_policy(out, jax.tree.map(lambda x: x + 1.0, params0), cfg, "spheres",
+                        platforms=("cpu",))  # fmt: skip
+    with pytest.raises(ValueError, match="weights.safetensors: not the file policy.json"):
+        E.load_policy(out)
 
 
 @pytest.mark.slow

@@ -57,21 +57,22 @@ def test_fps_matches_numpy_batched():
     assert all(len(set(g)) == 40 for g in got)  # never repeats a point
 
 
-def test_fps_pallas_kernel_gives_the_same_indices():
-    # The Pallas kernel (interpreted on CPU; Triton on GPUs) against the NumPy reference on
+@pytest.mark.parametrize("impl", ["pallas", "pallas_load"])
+def test_fps_pallas_kernel_gives_the_same_indices(impl):
+    # The Pallas kernels (interpreted on CPU; Triton on GPUs) against the NumPy reference on
     # a non-power-of-two cloud (padded lanes must never be chosen), the golden line, and a
     # cloud with duplicate points (ties: first index, as jnp.argmax).
     rng = np.random.default_rng(1)
     pts = rng.uniform(-1, 1, (2, 300, 3)).astype(np.float32)
     pts[1, 150:] = pts[1, :150]  # duplicates
-    got = np.asarray(farthest_point_sampling_batched(jnp.asarray(pts), 24, impl="pallas"))
+    got = np.asarray(farthest_point_sampling_batched(jnp.asarray(pts), 24, impl=impl))
     assert got.shape == (2, 24) and got.dtype == np.int32
     for b in range(2):
         np.testing.assert_array_equal(got[b], _fps_ref(pts[b].astype(np.float64), 24))
     assert got.max() < 300
     line = jnp.array([[[0.0, 0, 0], [1, 0, 0], [3, 0, 0], [10, 0, 0]]])
     np.testing.assert_array_equal(
-        np.asarray(farthest_point_sampling_batched(line, 4, impl="pallas"))[0], [0, 3, 2, 1]
+        np.asarray(farthest_point_sampling_batched(line, 4, impl=impl))[0], [0, 3, 2, 1]
     )
     jax_impl = farthest_point_sampling_batched(jnp.asarray(pts), 24, impl="jax")
     np.testing.assert_array_equal(np.asarray(jax_impl), got)

@@ -35,7 +35,7 @@ from envs_mjx.core.env import Env
 from envs_mjx.core.wrappers import EpisodeWrapper, VmapWrapper
 from envs_mjx.sensors.camera import CameraConfig
 from envs_mjx.sensors.student import student_image
-from genjax.atomic import write_bytes
+from genjax.atomic import read_verified, sha256_hex, write_bytes
 from genjax.augment import AugmentConfig, augment_batch, center_crop
 from genjax.imitation import buffer as rb
 from genjax.nets.resnet import ResNetConfig, VisuomotorPolicy
@@ -620,7 +620,7 @@ def export_student(
     """Writes the deterministic student: `student.jaxexport` (`(image float32 [B, H, W, 3],
     proprio float32 [B, P]) -> action float32 [B, A]` in [-1, 1], symbolic B), its weights as
     safetensors and `student.json` (shapes, network config, metadata). Returns `out_dir`."""
-    from safetensors.numpy import save_file
+    from safetensors.numpy import save
 
     os.makedirs(out_dir, exist_ok=True)
     fn = jax.jit(student.make_inference_fn(params))
@@ -637,11 +637,14 @@ def export_student(
             break
         except Exception:  # noqa: BLE001 - no CUDA lowering in this jaxlib
             continue
+    # every file replaced whole, student.json last with the others' sha256 (read_verified)
+    weights = save(_flat_params(params))
+    sha256 = {STUDENT_WEIGHTS: sha256_hex(weights)}
     if exported is not None:
-        write_bytes(os.path.join(out_dir, STUDENT_EXPORT), bytes(exported.serialize()))
-    tmp = os.path.join(out_dir, STUDENT_WEIGHTS + ".tmp")
-    save_file(_flat_params(params), tmp)
-    os.replace(tmp, os.path.join(out_dir, STUDENT_WEIGHTS))
+        blob = bytes(exported.serialize())
+        write_bytes(os.path.join(out_dir, STUDENT_EXPORT), blob)
+        sha256[STUDENT_EXPORT] = sha256_hex(blob)
+    write_bytes(os.path.join(out_dir, STUDENT_WEIGHTS), weights)
     record = {
         "kind": "dagger_student_resnet",
         "image_shape": list(student.image_shape),
@@ -652,6 +655,7 @@ def export_student(
         "exported_file": STUDENT_EXPORT if exported is not None else None,
         "platforms": list(used),
         "metadata": metadata or {},
+        "sha256": sha256,
     }
     write_bytes(os.path.join(out_dir, STUDENT_CONFIG), json.dumps(record, indent=2).encode())
     return out_dir
@@ -665,18 +669,19 @@ def load_student(directory: str, prefer: str = "exported") -> Callable[[Any, Any
         record = json.load(f)
     if prefer == "exported" and record.get("exported_file"):
         try:
-            with open(os.path.join(directory, record["exported_file"]), "rb") as f:
-                exp = jax.export.deserialize(bytearray(f.read()))
+            blob = read_verified(directory, record["exported_file"], record, STUDENT_CONFIG)
+            exp = jax.export.deserialize(bytearray(blob))
             call = jax.jit(exp.call)
             return lambda image, proprio: call(
                 jnp.asarray(image, jnp.float32), jnp.asarray(proprio, jnp.float32)
             )
         except Exception:  # noqa: BLE001 - other platform / jax version: use the weights
             pass
-    from safetensors.numpy import load_file
+    from safetensors.numpy import load
 
     from envs_mjx.core.config import from_dict
 
+    flat = load(read_verified(directory, STUDENT_WEIGHTS, record, STUDENT_CONFIG))
     net_cfg = from_dict(ResNetConfig, record["network"])
     student = Student(
         VisuomotorPolicy(net_cfg, record["action_size"]),
@@ -686,7 +691,6 @@ def load_student(directory: str, prefer: str = "exported") -> Callable[[Any, Any
         record["crop"],
     )
     template = student.init(jax.random.PRNGKey(0))
-    flat = load_file(os.path.join(directory, STUDENT_WEIGHTS))
     names = list(_flat_params(template))
     leaves = [jnp.asarray(flat[n]) for n in names]
     params = jax.tree.unflatten(jax.tree.structure(template), leaves)

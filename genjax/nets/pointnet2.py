@@ -71,25 +71,54 @@ def _fps_kernel(x_ref, y_ref, z_ref, idx_ref, *, num_samples: int, n: int):
     idx_ref[0, :] = idx
 
 
+def _fps_kernel_load(x_ref, y_ref, z_ref, idx_ref, *, num_samples: int, n: int):
+    """`_fps_kernel` with the last chosen point read by a scalar load of its index instead
+    of three masked block reductions per iteration (the same values, so the same indices):
+    per iteration one min and one argmax over the block remain."""
+    x, y, z = x_ref[0, :], y_ref[0, :], z_ref[0, :]
+    lanes = jax.lax.broadcasted_iota(jnp.int32, x.shape, 0)
+    slots = jax.lax.broadcasted_iota(jnp.int32, (idx_ref.shape[1],), 0)
+    dist = jnp.where(lanes < n, jnp.inf, -jnp.inf).astype(x.dtype)
+
+    def body(i, carry):
+        dist, last, idx = carry
+        px, py, pz = x_ref[0, last], y_ref[0, last], z_ref[0, last]
+        d = jnp.square(x - px) + jnp.square(y - py) + jnp.square(z - pz)
+        dist = jnp.minimum(dist, d)
+        nxt = jnp.argmax(dist).astype(jnp.int32)
+        return dist, nxt, jnp.where(slots == i, nxt, idx)
+
+    idx0 = jnp.zeros(slots.shape, jnp.int32)
+    _, _, idx = jax.lax.fori_loop(1, num_samples, body, (dist, jnp.int32(0), idx0))
+    idx_ref[0, :] = idx
+
+
+_FPS_KERNELS = {"pallas": _fps_kernel, "pallas_load": _fps_kernel_load}
+
+
 def _next_pow2(n: int) -> int:
     return 1 << max(0, (n - 1).bit_length())
 
 
 def farthest_point_sampling_batched(
-    points: jax.Array, num_samples: int, impl: str = "jax"
+    points: jax.Array, num_samples: int, impl: str = "jax", num_warps: int | None = None
 ) -> jax.Array:
     """`farthest_point_sampling` over a batch: points float32 [B, N, 3] -> int32 [B, S].
 
     impl "jax": the vmapped loop; "pallas": one Pallas kernel per batch element (Triton on a
-    GPU, the Pallas interpreter on other backends), identical indices; "auto": "pallas" on a
+    GPU, the Pallas interpreter on other backends), identical indices; "pallas_load": the same
+    kernel reading the last chosen point by index (no masked reductions), identical indices;
+    `num_warps` (GPU only) overrides Triton's warps per kernel; "auto": "pallas" on a
     GPU (Neural MP TTO 0.317 vs 0.424 s per plan on an H200,
     `benchmarks/results/2026-12-13_neural_mp_tto_fps_h200.json`), else "jax"."""
     if impl == "auto":
         impl = "pallas" if jax.default_backend() == "gpu" else "jax"
     if impl == "jax":
         return jax.vmap(farthest_point_sampling, in_axes=(0, None))(points, num_samples)
-    if impl != "pallas":
-        raise ValueError(f"fps_impl: must be 'jax', 'pallas' or 'auto', got {impl!r}")
+    if impl not in _FPS_KERNELS:
+        raise ValueError(
+            f"fps_impl: must be 'jax', 'pallas', 'pallas_load' or 'auto', got {impl!r}"
+        )
     import functools
 
     from jax.experimental import pallas as pl
@@ -99,13 +128,20 @@ def farthest_point_sampling_batched(
     xyz = jnp.moveaxis(points.astype(jnp.float32), -1, 0)  # [3, B, N]
     xyz = jnp.pad(xyz, ((0, 0), (0, 0), (0, p - n)))
     row = pl.BlockSpec((1, p), lambda i: (i, 0))
+    gpu = jax.default_backend() == "gpu"
+    params = {}
+    if gpu and num_warps is not None:
+        from jax.experimental.pallas import triton as pltriton
+
+        params["compiler_params"] = pltriton.CompilerParams(num_warps=num_warps)
     idx = pl.pallas_call(
-        functools.partial(_fps_kernel, num_samples=num_samples, n=n),
+        functools.partial(_FPS_KERNELS[impl], num_samples=num_samples, n=n),
         out_shape=jax.ShapeDtypeStruct((b, s), jnp.int32),
         grid=(b,),
         in_specs=[row, row, row],
         out_specs=pl.BlockSpec((1, s), lambda i: (i, 0)),
-        interpret=jax.default_backend() != "gpu",
+        interpret=not gpu,
+        **params,
     )(xyz[0], xyz[1], xyz[2])
     return idx[:, :num_samples]
 

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs_mjx.core.config import from_dict, to_dict
-from genjax.atomic import write_bytes
+from genjax.atomic import read_verified, sha256_hex, write_bytes
 from genjax.neural_mp.model import NeuralMP, PolicyConfig
 
 FORMAT_VERSION = 1
@@ -70,7 +70,7 @@ def export_policy(
     platforms: tuple[str, ...] = ("cpu", "cuda"),
 ) -> str:
     """Writes the export directory (files replaced atomically); returns its path."""
-    from safetensors.numpy import save_file
+    from safetensors.numpy import save
 
     os.makedirs(out_dir, exist_ok=True)
     emb = cfg.pcd_head[-1] + 2 * cfg.joint_encoder[-1]
@@ -90,11 +90,14 @@ def export_policy(
             break
         except Exception:  # noqa: BLE001 - e.g. no CUDA lowering in this jaxlib
             continue
+    # every file replaced whole, policy.json last with the others' sha256 (read_verified)
+    weights = save(_flat(params))
+    sha256 = {WEIGHTS_FILE: sha256_hex(weights)}
     if blob is not None:
-        write_bytes(os.path.join(out_dir, EXPORTED_FILE), bytes(blob))
-    tmp = os.path.join(out_dir, f".{WEIGHTS_FILE}.tmp{os.getpid()}")
-    save_file(_flat(params), tmp)
-    os.replace(tmp, os.path.join(out_dir, WEIGHTS_FILE))
+        blob = bytes(blob)
+        write_bytes(os.path.join(out_dir, EXPORTED_FILE), blob)
+        sha256[EXPORTED_FILE] = sha256_hex(blob)
+    write_bytes(os.path.join(out_dir, WEIGHTS_FILE), weights)
     meta = {
         "format_version": FORMAT_VERSION,
         "kind": "neural_mp",
@@ -105,6 +108,7 @@ def export_policy(
         "platforms": used,
         "jax": jax.__version__,
         "metadata": metadata or {},
+        "sha256": sha256,
     }
     write_bytes(os.path.join(out_dir, CONFIG_FILE), json.dumps(meta, indent=2).encode())
     return out_dir
@@ -115,7 +119,7 @@ def load_policy(path: str) -> tuple[dict, PolicyConfig, str]:
     `genjax train-mp` run directory, or its `checkpoints/` directory."""
     path = os.path.abspath(path)
     if os.path.exists(os.path.join(path, CONFIG_FILE)):
-        from safetensors.numpy import load_file
+        from safetensors.numpy import load
 
         with open(os.path.join(path, CONFIG_FILE)) as f:
             meta = json.load(f)
@@ -124,7 +128,8 @@ def load_policy(path: str) -> tuple[dict, PolicyConfig, str]:
                 f"{path}: not a Neural MP export (format {meta.get('format_version')!r})"
             )
         cfg = from_dict(PolicyConfig, meta["model"])
-        return _unflat(load_file(os.path.join(path, WEIGHTS_FILE))), cfg, meta["robot_points"]
+        weights = load(read_verified(path, WEIGHTS_FILE, meta, CONFIG_FILE))
+        return _unflat(weights), cfg, meta["robot_points"]
     run = path if os.path.exists(os.path.join(path, "config.json")) else os.path.dirname(path)
     cfg_path = os.path.join(run, "config.json")
     if not os.path.exists(cfg_path):

@@ -73,8 +73,9 @@ class PolicyConfig:
     fps_impl: str = field(
         "auto",
         doc="farthest point sampling: 'jax' (vmapped loop), 'pallas' (one on-chip kernel per "
-        "cloud, Triton on GPUs; same indices) or 'auto' (pallas on a GPU, else jax)",
-        choices=("jax", "pallas", "auto"),
+        "cloud, Triton on GPUs; same indices), 'pallas_load' (that kernel reading the last "
+        "chosen point by index; same indices) or 'auto' (pallas on a GPU, else jax)",
+        choices=("jax", "pallas", "pallas_load", "auto"),
     )
     delta_scale: float = field(
         0.1, doc="the GMM models delta_q / delta_scale (rad); 0.1 = the data's max step", low=1e-4

@@ -47,9 +47,12 @@ def farthest_point_sampling(points: jax.Array, num_samples: int) -> jax.Array:
     return idx
 
 
-def _fps_kernel(x_ref, y_ref, z_ref, idx_ref, *, num_samples: int, n: int):
+def _fps_kernel(x_ref, y_ref, z_ref, idx_ref, *, num_samples: int, n: int, by_index: bool):
     """One batch element: all FPS iterations on chip. Refs x/y/z [1, P] (P = next power of
-    two >= n; padded points start at -inf distance so they are never chosen), idx [1, S]."""
+    two >= n; padded points start at -inf distance so they are never chosen), idx [1, S].
+    The last chosen point's coordinates come from three masked block sums, or (`by_index`)
+    from scalar loads at its index: the same values, so the same indices, with one min and
+    one argmax over the block per iteration instead of five reductions."""
     x, y, z = x_ref[0, :], y_ref[0, :], z_ref[0, :]
     lanes = jax.lax.broadcasted_iota(jnp.int32, x.shape, 0)
     slots = jax.lax.broadcasted_iota(jnp.int32, (idx_ref.shape[1],), 0)
@@ -57,10 +60,13 @@ def _fps_kernel(x_ref, y_ref, z_ref, idx_ref, *, num_samples: int, n: int):
 
     def body(i, carry):
         dist, last, idx = carry
-        hit = lanes == last  # the last chosen point's coordinates, by a masked sum
-        px = jnp.sum(jnp.where(hit, x, 0.0))
-        py = jnp.sum(jnp.where(hit, y, 0.0))
-        pz = jnp.sum(jnp.where(hit, z, 0.0))
+        if by_index:
+            px, py, pz = x_ref[0, last], y_ref[0, last], z_ref[0, last]
+        else:
+            hit = lanes == last
+            px = jnp.sum(jnp.where(hit, x, 0.0))
+            py = jnp.sum(jnp.where(hit, y, 0.0))
+            pz = jnp.sum(jnp.where(hit, z, 0.0))
         d = jnp.square(x - px) + jnp.square(y - py) + jnp.square(z - pz)
         dist = jnp.minimum(dist, d)
         nxt = jnp.argmax(dist).astype(jnp.int32)
@@ -71,29 +77,8 @@ def _fps_kernel(x_ref, y_ref, z_ref, idx_ref, *, num_samples: int, n: int):
     idx_ref[0, :] = idx
 
 
-def _fps_kernel_load(x_ref, y_ref, z_ref, idx_ref, *, num_samples: int, n: int):
-    """`_fps_kernel` with the last chosen point read by a scalar load of its index instead
-    of three masked block reductions per iteration (the same values, so the same indices):
-    per iteration one min and one argmax over the block remain."""
-    x, y, z = x_ref[0, :], y_ref[0, :], z_ref[0, :]
-    lanes = jax.lax.broadcasted_iota(jnp.int32, x.shape, 0)
-    slots = jax.lax.broadcasted_iota(jnp.int32, (idx_ref.shape[1],), 0)
-    dist = jnp.where(lanes < n, jnp.inf, -jnp.inf).astype(x.dtype)
-
-    def body(i, carry):
-        dist, last, idx = carry
-        px, py, pz = x_ref[0, last], y_ref[0, last], z_ref[0, last]
-        d = jnp.square(x - px) + jnp.square(y - py) + jnp.square(z - pz)
-        dist = jnp.minimum(dist, d)
-        nxt = jnp.argmax(dist).astype(jnp.int32)
-        return dist, nxt, jnp.where(slots == i, nxt, idx)
-
-    idx0 = jnp.zeros(slots.shape, jnp.int32)
-    _, _, idx = jax.lax.fori_loop(1, num_samples, body, (dist, jnp.int32(0), idx0))
-    idx_ref[0, :] = idx
-
-
-_FPS_KERNELS = {"pallas": _fps_kernel, "pallas_load": _fps_kernel_load}
+#: Pallas FPS implementations -> `_fps_kernel`'s `by_index`.
+_FPS_KERNELS = {"pallas": False, "pallas_load": True}
 
 
 def _next_pow2(n: int) -> int:
@@ -135,7 +120,7 @@ def farthest_point_sampling_batched(
 
         params["compiler_params"] = pltriton.CompilerParams(num_warps=num_warps)
     idx = pl.pallas_call(
-        functools.partial(_FPS_KERNELS[impl], num_samples=num_samples, n=n),
+        functools.partial(_fps_kernel, num_samples=num_samples, n=n, by_index=_FPS_KERNELS[impl]),
         out_shape=jax.ShapeDtypeStruct((b, s), jnp.int32),
         grid=(b,),
         in_specs=[row, row, row],

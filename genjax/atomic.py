@@ -48,6 +48,14 @@ def sha256_hex(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def write_hashed(directory: str | os.PathLike, files: dict[str, bytes]) -> dict[str, str]:
+    """Each `name: data` of `files` to `directory/name` atomically, in order; returns their
+    sha256 by name, for the export's config file to record (written last, by the caller)."""
+    for name, data in files.items():
+        write_bytes(os.path.join(directory, name), data)
+    return {name: sha256_hex(data) for name, data in files.items()}
+
+
 def read_verified(directory: str | os.PathLike, name: str, record: dict, config_file: str) -> bytes:
     """The bytes of export file `directory/name`, checked against the sha256 its config file
     (`config_file`, parsed as `record`) recorded for it: every file of an export is replaced

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from genjax.atomic import read_verified, sha256_hex, write_bytes
+from genjax.atomic import read_verified, write_bytes, write_hashed
 
 FORMAT_VERSION = 1
 EXPORTED_FILE = "policy.jaxexport"
@@ -98,6 +98,7 @@ def export_policy(
             break
         except Exception:  # noqa: BLE001 - e.g. no CUDA lowering in this jaxlib
             continue
+    files: dict[str, bytes] = {}
     if exported is not None:
         try:
             blob = exported.serialize()  # needs the `flatbuffers` package
@@ -105,8 +106,7 @@ def export_policy(
             warnings.warn(f"export: {e}; writing weights only", stacklevel=2)
             exported, used = None, ()
         else:
-            blob = bytes(blob)
-            write_bytes(os.path.join(out_dir, EXPORTED_FILE), blob)
+            files = {EXPORTED_FILE: bytes(blob)}
 
     p = params["params"]
     layers = sorted(p["mlp"], key=lambda name: int(name.rsplit("_", 1)[1]))
@@ -117,11 +117,8 @@ def export_policy(
     mean = np.asarray(normaliser.mean, np.float32)
     var = np.asarray(normaliser.var, np.float32)
     tensors["obs_norm.mean"], tensors["obs_norm.var"] = mean, var
-    weights = save(tensors)
-    write_bytes(os.path.join(out_dir, WEIGHTS_FILE), weights)
-    sha256 = {WEIGHTS_FILE: sha256_hex(weights)}
-    if exported is not None:
-        sha256[EXPORTED_FILE] = sha256_hex(blob)
+    files[WEIGHTS_FILE] = save(tensors)
+    sha256 = write_hashed(out_dir, files)  # policy.json, with their hashes, goes last
 
     obs_clip = float(network_config.obs_clip)
     config = {

@@ -35,7 +35,7 @@ from envs_mjx.core.env import Env
 from envs_mjx.core.wrappers import EpisodeWrapper, VmapWrapper
 from envs_mjx.sensors.camera import CameraConfig
 from envs_mjx.sensors.student import student_image
-from genjax.atomic import read_verified, sha256_hex, write_bytes
+from genjax.atomic import read_verified, write_bytes, write_hashed
 from genjax.augment import AugmentConfig, augment_batch, center_crop
 from genjax.imitation import buffer as rb
 from genjax.nets.resnet import ResNetConfig, VisuomotorPolicy
@@ -637,14 +637,9 @@ def export_student(
             break
         except Exception:  # noqa: BLE001 - no CUDA lowering in this jaxlib
             continue
-    # every file replaced whole, student.json last with the others' sha256 (read_verified)
-    weights = save(_flat_params(params))
-    sha256 = {STUDENT_WEIGHTS: sha256_hex(weights)}
-    if exported is not None:
-        blob = bytes(exported.serialize())
-        write_bytes(os.path.join(out_dir, STUDENT_EXPORT), blob)
-        sha256[STUDENT_EXPORT] = sha256_hex(blob)
-    write_bytes(os.path.join(out_dir, STUDENT_WEIGHTS), weights)
+    files = {STUDENT_EXPORT: bytes(exported.serialize())} if exported is not None else {}
+    files[STUDENT_WEIGHTS] = save(_flat_params(params))
+    sha256 = write_hashed(out_dir, files)  # student.json, with their hashes, goes last
     record = {
         "kind": "dagger_student_resnet",
         "image_shape": list(student.image_shape),

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs_mjx.core.config import from_dict, to_dict
-from genjax.atomic import read_verified, sha256_hex, write_bytes
+from genjax.atomic import read_verified, write_bytes, write_hashed
 from genjax.neural_mp.model import NeuralMP, PolicyConfig
 
 FORMAT_VERSION = 1
@@ -90,14 +90,9 @@ def export_policy(
             break
         except Exception:  # noqa: BLE001 - e.g. no CUDA lowering in this jaxlib
             continue
-    # every file replaced whole, policy.json last with the others' sha256 (read_verified)
-    weights = save(_flat(params))
-    sha256 = {WEIGHTS_FILE: sha256_hex(weights)}
-    if blob is not None:
-        blob = bytes(blob)
-        write_bytes(os.path.join(out_dir, EXPORTED_FILE), blob)
-        sha256[EXPORTED_FILE] = sha256_hex(blob)
-    write_bytes(os.path.join(out_dir, WEIGHTS_FILE), weights)
+    files = {EXPORTED_FILE: bytes(blob)} if blob is not None else {}
+    files[WEIGHTS_FILE] = save(_flat(params))
+    sha256 = write_hashed(out_dir, files)  # policy.json, with their hashes, goes last
     meta = {
         "format_version": FORMAT_VERSION,
         "kind": "neural_mp",

@@ -32,7 +32,19 @@ def main(argv=None) -> int:
     p.add_argument(
         "--grasp-clearance", type=float, default=0.04, help="pre-grasp TCP over the top (m)"
     )
+    p.add_argument(
+        "--grasp-approach",
+        type=float,
+        default=None,
+        help="vertical approach above a tall object's pre-grasp (m; the scene's default 0.04)",
+    )
     p.add_argument("--close-above", type=float, default=None, help="policy close_above (m)")
+    p.add_argument(
+        "--trace-object",
+        action="store_true",
+        help="per step also record the object's estimated z (base frame), true z (world) and "
+        "whether the grasp condition sees it caged",
+    )
     p.add_argument("--json", required=True, help="JSON file to write")
     a = p.parse_args(argv)
 
@@ -41,6 +53,8 @@ def main(argv=None) -> int:
     seeds = [int(s) for s in a.seeds.split(",")]
     scene = R.RobosuiteScene(a.task, seed=seeds[0])
     scene.seq_cfg = dataclasses.replace(scene.seq_cfg, grasp_clearance=a.grasp_clearance)
+    if a.grasp_approach is not None:
+        scene.seq_cfg = dataclasses.replace(scene.seq_cfg, grasp_approach=a.grasp_approach)
     policy = R.scripted_policy(a.task)
     if a.close_above is not None:
         policy.close_above = a.close_above
@@ -63,8 +77,12 @@ def main(argv=None) -> int:
 
         def __call__(self, obs):
             act = policy(obs)
-            stages[-1]["trace"].append([policy.phase, round(float(obs["tcp"][2]), 3),
-                                        round(float(obs["opening"]), 4)])  # fmt: skip
+            row = [policy.phase, round(float(obs["tcp"][2]), 3), round(float(obs["opening"]), 4)]
+            if a.trace_object:  # + estimated and true object z (base / world frame)
+                caged = pipe.grasp.caged(obs["object_points"], *obs["hand"], obs["opening"])
+                row += [round(float(obs["object_pos"][2]), 4), truth(stages[-1]["label"], "")[2],
+                        bool(caged)]  # fmt: skip
+            stages[-1]["trace"].append(row)
             return act
 
     pipe = R.pipeline(scene, Traced())  # as `genjax psl --task robosuite:T --skills scripted`
@@ -105,6 +123,7 @@ def main(argv=None) -> int:
         scene.close()
     grasps = [st for e in episodes for st in e["stages"] if "knocked" in st]
     out = {"task": f"robosuite:{a.task}", "grasp_clearance": a.grasp_clearance,
+           "grasp_approach": scene.seq_cfg.grasp_approach,
            "close_above": policy.close_above, "stage_timeout": pipe.timeout, "seeds": seeds,
            "successes": sum(e["success"] for e in episodes), "episodes": len(episodes),
            "grasp_reaches_knocking_the_object": sum(st["knocked"] for st in grasps),

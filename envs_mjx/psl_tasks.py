@@ -129,14 +129,18 @@ def caged(
     opening: jax.Array,
 ) -> jax.Array:
     """`GraspCondition.caged` traced: object points [N, 3] (world) inside the finger box in
-    the hand frame ([3], [3, 3]); `opening` = per-finger opening (m). bool []."""
+    the hand frame ([3], [3, 3]), or on both sides of the pads in its slab (an object wider
+    than the pads); `opening` = per-finger opening (m). bool []."""
     local = (obj_points - hand_pos) @ hand_rot
-    inside = (
-        (jnp.abs(local[:, 0]) <= cond.cage_half[0])
-        & (jnp.abs(local[:, 1]) <= opening + 0.005)
-        & (jnp.abs(local[:, 2] - cond.cage_z) <= cond.cage_half[1])
+    slab = (jnp.abs(local[:, 1]) <= opening + 0.005) & (
+        jnp.abs(local[:, 2] - cond.cage_z) <= cond.cage_half[1]
     )
-    return (opening >= cond.min_opening) & (jnp.sum(inside) >= cond.min_points)
+    x, half = local[:, 0], cond.cage_half[0]
+    pads = jnp.sum(slab & (jnp.abs(x) <= half))
+    left = jnp.sum(slab & (x < -half) & (x >= -cond.span))
+    right = jnp.sum(slab & (x > half) & (x <= cond.span))
+    held = (pads >= cond.min_points) | (jnp.minimum(left, right) >= cond.min_points)
+    return (opening >= cond.min_opening) & held
 
 
 def grasp_condition(

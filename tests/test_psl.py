@@ -180,6 +180,26 @@ def test_grasp_condition():
     assert not g(start, cube.mean(0), cube + [0.1, 0, 0], hand_pos, hand_rot, 0.02)  # tossed
 
 
+def test_grasp_cage_sees_a_wide_object_through_the_gap():
+    """A box wider than the pads (12 x 3 cm across them, robosuite's cereal box gripped by
+    its top) whose part between the pads the fingers and palm hide: its visible face points
+    at hand |x| 1.5-6 cm, on both sides of the pads, in the fingers' slab -> caged; the same
+    face seen on one side only (or a box beside the fingers) -> not caged."""
+    g = stages.GraspCondition()
+    hand_pos, hand_rot = np.zeros(3), np.eye(3)
+    face = np.array([[x, y, z] for x in np.linspace(-0.06, 0.06, 25) for y in (-0.015, 0.015)
+                     for z in (0.07, 0.08, 0.09)])  # fmt: skip
+    hidden = face[np.abs(face[:, 0]) > 0.013]  # the pads cover |x| <= 1 cm (+ 3 mm edge)
+    assert not (np.abs(hidden[:, 0]) <= g.cage_half[0]).any()
+    assert g.caged(hidden, hand_pos, hand_rot, 0.0157)
+    assert not g.caged(hidden[hidden[:, 0] > 0], hand_pos, hand_rot, 0.0157)  # one side
+    assert not g.caged(hidden + [0.0, 0.05, 0.0], hand_pos, hand_rot, 0.0157)  # beside
+    assert not g.caged(hidden, hand_pos, hand_rot, 0.001)  # fingers closed on nothing
+    # beyond `span` on each side: an object past the pads' reach (a neighbour) does not count
+    far = hidden + np.sign(hidden[:, :1]) * [0.05, 0.0, 0.0]
+    assert not g.caged(far, hand_pos, hand_rot, 0.0157)
+
+
 def test_place_push_open_turn_conditions():
     p = stages.PlaceCondition(xy_radius=0.05, z_above=(-0.01, 0.06))
     assert p([0.52, 0.03, 0.02], [0.5, 0.0, 0.0], target_top=0.01)
@@ -251,6 +271,42 @@ def test_reach_falls_back_to_an_alternative_rotation():
     assert kept.path is not None
     np.testing.assert_allclose(kept.rot, down)
     np.testing.assert_allclose(kept.q_goal, r.q_goal, atol=1e-6)
+
+
+def test_tall_grasp_reach_ends_with_a_vertical_descent():
+    """With `grasp_approach`, a grasp whose pre-grasp `grasp_clearance` raised (a tall
+    object; here the 4 cm cube with a 10 cm clearance) is planned to a pre-grasp 4 cm
+    higher and ends with IK waypoints 1 cm apart straight down onto the goal (TCP x, y
+    fixed, rotation held); an obstacle on that line makes `descent` refuse it."""
+    import dataclasses
+
+    from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
+    from genjax.deploy.plan.sequencing import obstacle_spheres
+    from genjax.planning import CollisionChecker
+
+    scene = TabletopScene()
+    seq = PSLPipeline(scene).sequencer
+    frames = scene.frames()
+    seq.cfg = dataclasses.replace(seq.cfg, grasp_clearance=0.10, grasp_approach=0.04)
+    r = seq.reach(frames, scene.q, "red cube", "grasp")
+    assert r.path is not None, r.status
+    np.testing.assert_allclose(r.path[-1], r.q_goal)
+    tcp = np.stack([np.asarray(seq.kin.fk(np.asarray(q, np.float32))[0]) for q in r.path[-5:]])
+    np.testing.assert_allclose(tcp[:, :2], np.broadcast_to(r.target_pos[:2], (5, 2)), atol=0.01)
+    np.testing.assert_allclose(tcp[:, 2] - r.target_pos[2], [0.04, 0.03, 0.02, 0.01, 0.0],
+                               atol=0.01)  # fmt: skip
+    # without the approach the plan ends at the goal from wherever the planner came
+    seq.cfg = dataclasses.replace(seq.cfg, grasp_approach=0.0)
+    direct = seq.reach(frames, scene.q, "red cube", "grasp")
+    np.testing.assert_allclose(direct.q_goal, r.q_goal, atol=1e-6)
+    # a sphere 2 cm over the goal TCP blocks the descent
+    rot = np.asarray(seq.down_rot, float)
+    free = CollisionChecker(obstacle_spheres(np.zeros((0, 3)), 0.025), seq.cfg.checker, seq.kin)
+    seq.cfg = dataclasses.replace(seq.cfg, grasp_approach=0.04)
+    assert seq.descent(free, r.q_goal, r.target_pos, rot) is not None
+    blocked = CollisionChecker(obstacle_spheres(r.target_pos[None] + [0.0, 0.0, 0.02], 0.025),
+                               seq.cfg.checker, seq.kin)  # fmt: skip
+    assert seq.descent(blocked, r.q_goal, r.target_pos, rot) is None
 
 
 def _grasp_obs(tcp, opening, obj=(0.5, 0.0, 0.0)):

@@ -31,19 +31,28 @@ class GraspCondition:
     min_opening: float = 0.002  # m per finger: below this the fingers closed on nothing
     cage_half: tuple[float, float] = (0.012, 0.03)  # (x, z) half extents of the cage box (m)
     cage_z: float = 0.09  # cage centre along the hand z axis: between the finger pads (m)
+    #: m along the hand x axis (the pads' width) on each side of the pads within which an
+    #: object spanning the gap counts (`caged`); 0: the pad box only
+    span: float = 0.06
 
     def caged(self, obj_points, hand_pos, hand_rot, finger_opening: float) -> bool:
-        """Object points [N, 3] (world) inside the box between the finger pads: hand-frame
-        |x| <= cage_half[0], |y| <= opening, |z - cage_z| <= cage_half[1]."""
+        """The object is between the fingers: `min_points` of its points [N, 3] (world) in
+        the box between the finger pads (hand frame |x| <= cage_half[0], |y| <= opening +
+        5 mm, |z - cage_z| <= cage_half[1]), or, for an object wider than the pads (whose
+        part between them the pads and palm hide from every camera), `min_points` on EACH
+        side of the pads in the same slab (cage_half[0] < |x| <= span): it passes through
+        the gap. One side only is an object beside the fingers."""
         if finger_opening < self.min_opening or len(obj_points) == 0:
             return False
         local = (np.asarray(obj_points) - np.asarray(hand_pos)) @ np.asarray(hand_rot)
-        inside = (
-            (np.abs(local[:, 0]) <= self.cage_half[0])
-            & (np.abs(local[:, 1]) <= finger_opening + 0.005)
-            & (np.abs(local[:, 2] - self.cage_z) <= self.cage_half[1])
+        slab = (np.abs(local[:, 1]) <= finger_opening + 0.005) & (
+            np.abs(local[:, 2] - self.cage_z) <= self.cage_half[1]
         )
-        return int(inside.sum()) >= self.min_points
+        x = local[:, 0]
+        pads = int((slab & (np.abs(x) <= self.cage_half[0])).sum())
+        left = int((slab & (x < -self.cage_half[0]) & (x >= -self.span)).sum())
+        right = int((slab & (x > self.cage_half[0]) & (x <= self.span)).sum())
+        return pads >= self.min_points or min(left, right) >= self.min_points
 
     def __call__(self, start_pos, obj_pos, obj_points, hand_pos, hand_rot, opening) -> bool:
         lifted = float(obj_pos[2] - start_pos[2]) >= self.lift

@@ -47,6 +47,14 @@ class SequencerConfig:
     )
     ik_tolerance: float = 0.02  # m + rad: larger final IK error fails the stage target
     grasp_clearance: float | None = None  # m above the object's top for the pre-grasp TCP
+    #: m: the reach of a tall object's grasp (one whose pre-grasp `grasp_clearance` raised)
+    #: plans to a pre-grasp this far above its target and ends with a straight vertical
+    #: descent to it (IK along the line, every pose collision-checked): the path then
+    #: arrives over the object from above instead of sweeping in at its top's height. 0:
+    #: plan straight to the target; also the fallback when the upper pre-grasp or the
+    #: descent is out of reach or in collision, or its plan fails.
+    grasp_approach: float = 0.0
+    approach_step: float = 0.01  # m between the descent's IK waypoints
     #: m: scene points within the held object's hand-frame box grown by this are dropped (its
     #: own unsegmented / depth-blended silhouette pixels; nothing else can be inside it)
     held_clear: float = 0.0
@@ -148,7 +156,10 @@ class Sequencer:
             # tall objects: the pre-grasp TCP stays `grasp_clearance` above the object's top
             dz = 0.0 if target_noise is None else float(np.asarray(target_noise)[2])
             top = float(obj_pts[:, 2].max()) + dz
+            tall = top + self.cfg.grasp_clearance > target[2]
             target[2] = max(target[2], top + self.cfg.grasp_clearance)
+        else:
+            tall = False
         rot = self.down_rot if target_rot is None else target_rot
         q_goal, err = self.ik(q, target, rot)
         alts = [np.asarray(r, float) for r in target_rot_alternatives]
@@ -187,6 +198,31 @@ class Sequencer:
             out = self._nmp.plan(q, q_goal, pts)
             status = "neural_mp reached" if out.reached else "neural_mp not reached"
             return Reach(label, condition, obj_pos, target, q_goal, out.path, status, rot)
+        descent = None
+        if tall and self.cfg.grasp_approach > 0:
+            descent = self.descent(checker, q_goal, target, rot)
+        if descent is not None:  # plan to the upper pre-grasp, then descend to the target
+            res = plan(checker, q, descent[0], self.cfg.expert)
+            if res.exact:
+                path = np.concatenate([res.path, descent[1:]])
+                return Reach(label, condition, obj_pos, target, q_goal, path, res.status, rot)
         res = plan(checker, q, q_goal, self.cfg.expert)
         path = res.path if res.exact else None
         return Reach(label, condition, obj_pos, target, q_goal, path, res.status, rot)
+
+    def descent(self, checker, q_goal, target, rot) -> np.ndarray | None:
+        """Joint waypoints [K, 7] of a straight vertical TCP line from `grasp_approach` m
+        above `target` down to it (rotation `rot` held), the last = `q_goal`; IK from the
+        goal upwards (each solve seeded by the one below, so the line stays on the goal's
+        branch). None when a pose is off the line by more than the IK tolerance or any
+        waypoint is in collision."""
+        n = max(1, int(np.ceil(self.cfg.grasp_approach / self.cfg.approach_step)))
+        qs, qk = [np.asarray(q_goal, np.float64)], np.asarray(q_goal, np.float64)
+        for k in range(1, n + 1):
+            up = np.asarray(target, float) + [0.0, 0.0, self.cfg.grasp_approach * k / n]
+            qk, err = self.ik(qk, up, rot)
+            if err > self.cfg.ik_tolerance:
+                return None
+            qs.append(qk)
+        qs = np.stack(qs[::-1])
+        return qs if checker.check_path(qs) else None

@@ -727,10 +727,10 @@ class RobosuiteScene:
         self.kinematics = dataclasses.replace(kin, tcp_pos=np.array(ROBOSUITE_TCP_IN_HAND))
         self.cloud = P.CloudConfig(workspace_low=(0.0, -0.75, table - 0.03),
                                    workspace_high=(1.1, 0.75, table + 0.9))  # fmt: skip
-        # a door's pre-grasp is in front of its lever (`stage_shift`), not above it
-        # tall objects (cereal, milk): the reach arrives 4 cm higher and descends vertically
-        # onto the pre-grasp (a reach sweeping in at 4 cm over the top knocked the light
-        # cereal box over in 6 of 50 episodes)
+        # a door's pre-grasp is in front of its lever (`stage_shift`), not above it; tall
+        # objects (cereal, milk): the reach arrives 4 cm higher and descends vertically onto
+        # the pre-grasp (a reach sweeping in 4 cm over the top knocked the light cereal box
+        # over in 6 of 50 episodes)
         self.seq_cfg = SequencerConfig(cloud=self.cloud, held_clear=0.02,
                                        grasp_clearance=None if self.spec.door else 0.04,
                                        grasp_approach=0.04)  # fmt: skip

@@ -47,8 +47,8 @@ class SequencerConfig:
     )
     ik_tolerance: float = 0.02  # m + rad: larger final IK error fails the stage target
     grasp_clearance: float | None = None  # m above the object's top for the pre-grasp TCP
-    #: m: the reach of a tall object's grasp (one whose pre-grasp `grasp_clearance` raised)
-    #: plans to a pre-grasp this far above its target and ends with a straight vertical
+    #: m: the OMPL reach of a tall object's grasp (one whose pre-grasp `grasp_clearance`
+    #: raised) plans to a pre-grasp this far above its target and ends with a straight vertical
     #: descent to it (IK along the line, every pose collision-checked): the path then
     #: arrives over the object from above instead of sweeping in at its top's height. 0:
     #: plan straight to the target; also the fallback when the upper pre-grasp or the

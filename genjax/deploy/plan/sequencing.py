@@ -152,14 +152,13 @@ class Sequencer:
         target = obj_pos + np.asarray(self.offsets[condition])
         if target_shift is not None:
             target = target + np.asarray(target_shift, float)
+        tall = False  # the clearance raised the pre-grasp (`grasp_approach` applies)
         if condition == "grasp" and self.cfg.grasp_clearance is not None:
             # tall objects: the pre-grasp TCP stays `grasp_clearance` above the object's top
             dz = 0.0 if target_noise is None else float(np.asarray(target_noise)[2])
             top = float(obj_pts[:, 2].max()) + dz
             tall = top + self.cfg.grasp_clearance > target[2]
             target[2] = max(target[2], top + self.cfg.grasp_clearance)
-        else:
-            tall = False
         rot = self.down_rot if target_rot is None else target_rot
         q_goal, err = self.ik(q, target, rot)
         alts = [np.asarray(r, float) for r in target_rot_alternatives]

@@ -230,9 +230,9 @@ def main() -> int:
     ap.add_argument("--bf16", action="store_true", help="PointNet++ shared MLPs in bfloat16")
     ap.add_argument(
         "--fps",
-        default="jax",
+        default="auto",
         choices=("jax", "pallas", "pallas_load", "auto"),
-        help="farthest point sampling implementation (PolicyConfig.fps_impl)",
+        help="farthest point sampling implementation (PolicyConfig.fps_impl; auto = its default)",
     )
     ap.add_argument(
         "--fps-only",

@@ -3,10 +3,11 @@
 # persistent XLA cache matter? Each probe trains grasp_handle (door + bar, full preset) for
 # SECS s, evaluates, exits, then resumes for SECS s more and evaluates again; the probes run
 # side by side on one GPU. Spec: NAME:CACHE(on|off):GRAPH_MODE(auto|warp|warp_staged|none),
-# GRAPH_MODE+refcount runs it under `warp_stream_refcount.py` (warp's external-stream
-# registration reference counted: the stale-wrapper hypothesis of the crash). A resumed
-# grasp_handle run with `auto` evaluates without CUDA graphs (`genjax.cli.eval_base_env`), so
-# probe Warp's own graphs on resume with `warp`, e.g. "w:on:warp;w_rc:on:warp+refcount".
+# warp's external-stream registration is reference counted by default
+# (`envs_mjx.core.warp_streams`, the fix of the crash, 2026-12-22); GRAPH_MODE+norefcount runs
+# a probe without the counts (GENJAX_WARP_STREAM_REFCOUNT=0), where a resumed grasp_handle run
+# with `auto` evaluates without CUDA graphs (`genjax.cli.eval_base_env`): probe Warp's own
+# graphs on resume with `warp`, e.g. "w_rc:on:warp;w:on:warp+norefcount".
 # Usage (device tool): bash benchmarks/warp_resume_probe.sh 60 "auto_cache:on:auto;staged:on:warp_staged"
 # Returns $OUT/probe.tar (each probe's log, metrics.jsonl, eval.json) and prints one line per launch.
 # Run again on the same warm machine, a probe whose fresh leg left checkpoints only resumes
@@ -23,13 +24,13 @@ launch() {  # NAME CACHE MODE [--resume]
   else
     unset JAX_COMPILATION_CACHE_DIR
   fi
-  local runner="-m genjax.cli"
-  [ "${mode%+refcount}" != "$mode" ] && runner=benchmarks/warp_stream_refcount.py && mode=${mode%+refcount}
-  python3 $runner train grasp_handle --impl warp --env.warp_graph_mode "$mode" --preset full \
+  local refcount=1
+  [ "${mode%+norefcount}" != "$mode" ] && refcount=0 && mode=${mode%+norefcount}
+  GENJAX_WARP_STREAM_REFCOUNT=$refcount python3 -m genjax.cli train grasp_handle --impl warp --env.warp_graph_mode "$mode" --preset full \
     --out $ROOT/$name --ppo.max_seconds "$SECS" --ppo.checkpoint_env_state false $4 2>&1 \
     | tr '\r' '\n' | awk -f benchmarks/log_filter.awk >> $ROOT/$name.log
   local rc=${PIPESTATUS[0]}
-  echo "probe $name cache=$cache mode=$mode ${4:-fresh}: rc=$rc $(( $(date +%s) - t0 )) s" | tee -a $ROOT/$name.log
+  echo "probe $name cache=$cache mode=$mode refcount=$refcount ${4:-fresh}: rc=$rc $(( $(date +%s) - t0 )) s" | tee -a $ROOT/$name.log
 }
 IFS=';' read -ra PROBES <<< "$SPECS"
 PIDS=()

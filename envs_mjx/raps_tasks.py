@@ -25,6 +25,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from envs_mjx.core.backend import put_model
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
 from envs_mjx.registry import register
@@ -108,7 +109,7 @@ class PandaTableTask(Env):
             [m.jnt_qposadr[m.joint(n).id] for n in ("finger_joint1", "finger_joint2")]
         )
         self.q_home = jnp.asarray(ik_home(self.kin, np.asarray(cfg.tcp_start)), jnp.float32)
-        self.mjx_model = mjx.put_model(m, impl=cfg.impl)
+        self.mjx_model = put_model(m, cfg.impl)
         self._data0 = mjx.make_data(m, impl=cfg.impl)
         self._resolve(m)
 

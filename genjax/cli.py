@@ -152,13 +152,17 @@ def plot_curve(records: list[dict], path: str) -> None:
 
 
 def eval_base_env(env, env_cfg, resume: bool, backend: str):
-    """The task PPO's evaluator runs on (None: `env` itself). A resumed grasp_handle / open /
-    close run on MuJoCo Warp on a GPU with `warp_graph_mode` 'auto' evaluates without CUDA
-    graphs ('none') and keeps them for training. Under Warp's graph capture every resumed
-    grasp_handle run so far crashed at its first evaluation ("Warp error: unknown stream",
-    5 of 5, H200, with and without the XLA cache) while resumed pick and place runs evaluated
-    (3 of 3); a resumed grasp_handle run without graphs evaluated, and trained ~16x slower
-    (`benchmarks/results/2026-12-20_warp_resume_h200.json`)."""
+    """The task PPO's evaluator runs on (None: `env` itself). A fallback for a warp whose
+    stream registration `envs_mjx.core.warp_streams` could not reference count (or
+    `GENJAX_WARP_STREAM_REFCOUNT=0`): a resumed grasp_handle / open / close run on MuJoCo
+    Warp on a GPU with `warp_graph_mode` 'auto' then evaluates without CUDA graphs ('none')
+    and keeps them for training. Without the counts every resumed grasp_handle run under
+    Warp's graphs crashed at its first evaluation ("Warp error: unknown stream", 6 of 6,
+    H200), and a fresh one at its update-50 evaluation; a run without graphs evaluated but
+    trained ~16x slower (`benchmarks/results/2026-12-20_warp_resume_h200.json`,
+    `2026-12-22_warp_resume_refcount_h200.json`). With the counts (the default) resumed runs
+    evaluated under the graphs, so this returns None."""
+    from envs_mjx.core import warp_streams
     from envs_mjx.skills.grasp_handle import ArticulatedSkillConfig
 
     if not (
@@ -167,13 +171,14 @@ def eval_base_env(env, env_cfg, resume: bool, backend: str):
         and isinstance(env_cfg, ArticulatedSkillConfig)
         and env_cfg.impl == "warp"
         and env_cfg.warp_graph_mode == "auto"
-    ):
+    ) or warp_streams.active():
         return None
     from envs_mjx.core.backend import with_warp_graph_mode
 
     print(
-        "[genjax] resumed MuJoCo Warp run: evaluating without CUDA graphs "
-        "(warp_graph_mode none; training keeps them; pass --env.warp_graph_mode to choose)",
+        "[genjax] resumed MuJoCo Warp run without reference-counted streams: evaluating "
+        "without CUDA graphs (warp_graph_mode none; training keeps them; pass "
+        "--env.warp_graph_mode to choose)",
         flush=True,
     )
     return with_warp_graph_mode(env, "none")

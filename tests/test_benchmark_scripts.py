@@ -65,38 +65,6 @@ def test_multi_handle_memory_keeps_the_rows_of_a_cut_run(tmp_path, monkeypatch):
     assert rec["complete"] is False and [r["handles"] for r in rec["results"]] == [0]
 
 
-def test_warp_stream_refcount_keeps_a_stream_registered_while_a_wrapper_lives():
-    """The probe's counted registration: two wrappers of one stream register it once, and it
-    stays registered until the last of them goes (a stale wrapper freed first no longer
-    removes the stream a newer one is capturing on)."""
-    mod = _load("warp_stream_refcount")
-
-    class Core:  # warp's native map: no reference count
-        def __init__(self):
-            self.registered, self.calls = set(), []
-
-        def wp_cuda_stream_register(self, ctx, stream):
-            self.calls.append(("register", stream))
-            self.registered.add((ctx, stream))
-
-        def wp_cuda_stream_unregister(self, ctx, stream):
-            self.calls.append(("unregister", stream))
-            self.registered.discard((ctx, stream))
-
-    core = Core()
-    counts = mod.install(core)
-    core.wp_cuda_stream_register(7, 0xABC)  # stale wrapper
-    core.wp_cuda_stream_register(7, 0xABC)  # the current callback's wrapper
-    core.wp_cuda_stream_register(7, 0xDEF)  # another stream
-    core.wp_cuda_stream_unregister(7, 0xABC)  # the stale one is freed late
-    assert (7, 0xABC) in core.registered and counts[(7, 0xABC)] == 1
-    core.wp_cuda_stream_unregister(7, 0xABC)
-    assert (7, 0xABC) not in core.registered and (7, 0xDEF) in core.registered
-    assert core.calls == [("register", 0xABC), ("register", 0xDEF), ("unregister", 0xABC)]
-    core.wp_cuda_stream_unregister(7, 0x123)  # not registered through the counts: passed on
-    assert core.calls[-1] == ("unregister", 0x123) and not counts.get((7, 0x123))
-
-
 @pytest.mark.skipif(shutil.which("bash") is None or shutil.which("tar") is None, reason="no bash/tar")
 def test_ckpt_carry_moves_the_newest_checkpoint_and_keeps_existing_runs(tmp_path):
     """ckpt_carry.sh: a run's newest checkpoint (+ config, metrics) travels as NAME.tar and
@@ -143,7 +111,8 @@ def test_asset_sampling_benchmark_checks_threads_against_serial(tmp_path):
 def test_resume_probe_second_call_only_resumes_probes_that_checkpointed(tmp_path):
     """warp_resume_probe.sh run again on the same machine (its first call cut by the time
     limit): a probe whose fresh leg left checkpoints only resumes; one without starts fresh.
-    The GPU setup scripts and `python3` are stand-ins that log each launch."""
+    A `+norefcount` mode runs without warp's counted streams. The GPU setup scripts and
+    `python3` are stand-ins that log each launch."""
     bench = tmp_path / "benchmarks"
     bench.mkdir()
     shutil.copy(AWK.parent / "warp_resume_probe.sh", bench)
@@ -152,11 +121,12 @@ def test_resume_probe_second_call_only_resumes_probes_that_checkpointed(tmp_path
     (bench / "warp_setup.sh").write_text("warp_cache_out() { echo cache out; }\n")
     fake = tmp_path / "bin" / "python3"
     fake.parent.mkdir()
-    # logs "NAME fresh|resume"; a fresh leg checkpoints only when told to (NAME in CKPT)
+    # logs "NAME fresh|resume MODE REFCOUNT"; a fresh leg checkpoints only when told to
     fake.write_text(
         "#!/bin/bash\nout=''; leg=fresh\n"
-        'while [ $# -gt 0 ]; do [ "$1" = --out ] && out=$2; [ "$1" = --resume ] && leg=resume; shift; done\n'
-        'echo "$(basename $out) $leg" >> "$LAUNCHES"\n'
+        'while [ $# -gt 0 ]; do [ "$1" = --out ] && out=$2; [ "$1" = --resume ] && leg=resume\n'
+        '  [ "$1" = --env.warp_graph_mode ] && mode=$2; shift; done\n'
+        'echo "$(basename $out) $leg $mode $GENJAX_WARP_STREAM_REFCOUNT" >> "$LAUNCHES"\n'
         'case " $CKPT " in *" $(basename $out) "*) mkdir -p $out/checkpoints/5;; esac\n'
     )  # fmt: skip
     fake.chmod(0o755)
@@ -165,15 +135,17 @@ def test_resume_probe_second_call_only_resumes_probes_that_checkpointed(tmp_path
            "CKPT": "a"}  # fmt: skip
 
     def call():
-        subprocess.run(["bash", "benchmarks/warp_resume_probe.sh", "1", "a:on:auto;b:off:warp"],
+        subprocess.run(["bash", "benchmarks/warp_resume_probe.sh", "1",
+                        "a:on:auto;b:off:warp+norefcount"],
                        cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
                        stderr=subprocess.DEVNULL, check=True)  # fmt: skip (its bundler's sleep outlives it)
         launches = sorted((tmp_path / "launches").read_text().split("\n")[:-1])
         (tmp_path / "launches").unlink()
         return launches
 
-    assert call() == ["a fresh", "a resume", "b fresh", "b resume"]
-    assert call() == ["a resume", "b fresh", "b resume"]  # a checkpointed, b did not
+    a, b = " auto 1", " warp 0"
+    assert call() == ["a fresh" + a, "a resume" + a, "b fresh" + b, "b resume" + b]
+    assert call() == ["a resume" + a, "b fresh" + b, "b resume" + b]  # a checkpointed, b not
     assert (tmp_path / "out" / "probe.tar").is_file()
 
 

@@ -111,19 +111,24 @@ def test_console_script_quick_preset(tmp_path):
     assert "final evaluation" in r.stdout
 
 
-def test_resumed_warp_gpu_runs_evaluate_without_cuda_graphs(capsys):
-    """`eval_base_env`: only a resumed articulated-skill run (grasp_handle / open / close) on
-    MuJoCo Warp on a GPU with `warp_graph_mode` 'auto' evaluates on a copy of the task
-    without CUDA graphs, and says so."""
+def test_resumed_warp_gpu_runs_evaluate_without_cuda_graphs(capsys, monkeypatch):
+    """`eval_base_env`: with warp's stream registration reference counted (the default) every
+    run evaluates on its own task; without the counts only a resumed articulated-skill run
+    (grasp_handle / open / close) on MuJoCo Warp on a GPU with `warp_graph_mode` 'auto'
+    evaluates on a copy of the task without CUDA graphs, and says so."""
     pytest.importorskip("mujoco_warp")
     import warp as wp
     from test_core import _WarpTask
 
+    from envs_mjx.core import warp_streams
     from envs_mjx.skills.articulate import ArticulateConfig
     from envs_mjx.skills.grasp_handle import GraspHandleConfig
     from envs_mjx.skills.pick import PickConfig
 
     task, cfg = _WarpTask(), GraspHandleConfig(impl="warp")
+    monkeypatch.setattr(warp_streams, "active", lambda: True)
+    assert cli.eval_base_env(task, cfg, True, "gpu") is None  # counted streams: graphs kept
+    monkeypatch.setattr(warp_streams, "active", lambda: False)
     got = cli.eval_base_env(task, cfg, True, "gpu")
     assert got is not task and got.mjx_model.opt._impl.graph_mode == wp.JaxCallableGraphMode.NONE
     assert "evaluating without CUDA graphs" in capsys.readouterr().out

@@ -252,3 +252,56 @@ def test_with_warp_graph_mode_copies_the_task_under_another_mode():
     assert with_warp_graph_mode(mjx_task, "none") is mjx_task  # MJX-jax has no graphs
     with pytest.raises(ConfigError, match="^warp_graph_mode:"):
         with_warp_graph_mode(task, "graphs")
+
+
+def test_warp_stream_refcount_keeps_a_stream_registered_while_a_wrapper_lives():
+    """Counted registration: two wrappers of one stream register it once, and it stays
+    registered until the last of them goes (a stale wrapper freed first no longer removes
+    the stream a newer one is capturing on); installing twice keeps one layer of counts."""
+    from envs_mjx.core import warp_streams as mod
+
+    class Core:  # warp's native map: no reference count
+        def __init__(self):
+            self.registered, self.calls = set(), []
+
+        def wp_cuda_stream_register(self, ctx, stream):
+            self.calls.append(("register", stream))
+            self.registered.add((ctx, stream))
+
+        def wp_cuda_stream_unregister(self, ctx, stream):
+            self.calls.append(("unregister", stream))
+            self.registered.discard((ctx, stream))
+
+    core = Core()
+    counts = mod.install(core)
+    assert mod.install(core) is counts  # idempotent: no second layer
+    core.wp_cuda_stream_register(7, 0xABC)  # stale wrapper
+    core.wp_cuda_stream_register(7, 0xABC)  # the current callback's wrapper
+    core.wp_cuda_stream_register(7, 0xDEF)  # another stream
+    core.wp_cuda_stream_unregister(7, 0xABC)  # the stale one is freed late
+    assert (7, 0xABC) in core.registered and counts[(7, 0xABC)] == 1
+    core.wp_cuda_stream_unregister(7, 0xABC)
+    assert (7, 0xABC) not in core.registered and (7, 0xDEF) in core.registered
+    assert core.calls == [("register", 0xABC), ("register", 0xDEF), ("unregister", 0xABC)]
+    core.wp_cuda_stream_unregister(7, 0x123)  # not registered through the counts: passed on
+    assert core.calls[-1] == ("unregister", 0x123) and not counts.get((7, 0x123))
+
+
+
+
+def test_warp_models_get_counted_streams_unless_switched_off(monkeypatch):
+    """`put_model(impl="warp")` installs the counts in this process's real warp runtime
+    (once), and `GENJAX_WARP_STREAM_REFCOUNT=0` leaves warp as it is."""
+    pytest.importorskip("mujoco_warp")
+    import warp as wp
+
+    from envs_mjx.core import warp_streams
+
+    _WarpTask()
+    core = wp._src.context.runtime.core
+    assert warp_streams.active() and core.wp_cuda_stream_register.__name__ == "counted_register"
+    first = core.wp_cuda_stream_register
+    assert warp_streams.ensure() and core.wp_cuda_stream_register is first  # installed once
+    monkeypatch.setattr(warp_streams, "_counts", None)
+    monkeypatch.setenv("GENJAX_WARP_STREAM_REFCOUNT", "0")
+    assert not warp_streams.ensure() and not warp_streams.active()

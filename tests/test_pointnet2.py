@@ -96,6 +96,17 @@ def test_encoder_with_pallas_fps_matches_the_jax_loop():
                                   farthest_point_sampling_batched(xyz, 8, impl="jax"))  # fmt: skip
 
 
+def test_auto_fps_is_the_index_kernel_with_eight_warps_on_a_gpu():
+    """`fps_impl="auto"`: the fastest kernel measured on an H200 ("pallas_load", 8 warps) on a
+    GPU, the jax loop elsewhere; an explicit impl or warp count is kept."""
+    from genjax.nets.pointnet2 import resolve_fps_impl
+
+    assert resolve_fps_impl("auto", None, "gpu") == ("pallas_load", 8)
+    assert resolve_fps_impl("auto", 16, "gpu") == ("pallas_load", 16)
+    assert resolve_fps_impl("auto", None, "cpu") == ("jax", None)
+    assert resolve_fps_impl("pallas", None, "gpu") == ("pallas", None)
+
+
 def test_ball_query_golden_and_padding():
     # Centre 0 at the origin, r = 1.5: points 0 (d=0), 1 (d=1) inside, 2 (d=2) outside,
     # 3 (d=0.5) inside -> [0, 1, 3, 0] with 4 samples (padded with the first, 0).

@@ -22,6 +22,10 @@ WARP_GRAPH_MODES = ("auto", "warp", "warp_staged", "none")
 def put_model(m: mujoco.MjModel, impl: str, warp_graph_mode: str = "auto") -> mjx.Model:
     """`mjx.put_model(m, impl=impl)`, with MuJoCo Warp's CUDA-graph mode when impl='warp'."""
     _check(warp_graph_mode)
+    if impl == "warp":
+        from envs_mjx.core import warp_streams
+
+        warp_streams.ensure()  # before any FFI call wraps XLA's stream (see warp_streams)
     if impl != "warp" or warp_graph_mode == "auto":
         return mjx.put_model(m, impl=impl)
     return mjx.put_model(m, impl=impl, graph_mode=_mode(warp_graph_mode))

@@ -79,10 +79,22 @@ def _fps_kernel(x_ref, y_ref, z_ref, idx_ref, *, num_samples: int, n: int, by_in
 
 #: Pallas FPS implementations -> `_fps_kernel`'s `by_index`.
 _FPS_KERNELS = {"pallas": False, "pallas_load": True}
+#: Triton warps per FPS kernel under impl "auto" on a GPU (8 and 16 measured alike on an H200).
+AUTO_FPS_WARPS = 8
 
 
 def _next_pow2(n: int) -> int:
     return 1 << max(0, (n - 1).bit_length())
+
+
+def resolve_fps_impl(impl: str, num_warps: int | None, backend: str) -> tuple[str, int | None]:
+    """(impl, num_warps) that `farthest_point_sampling_batched` runs for `impl` on `backend`:
+    "auto" is "pallas_load" with `AUTO_FPS_WARPS` warps (unless given) on "gpu", else "jax"."""
+    if impl != "auto":
+        return impl, num_warps
+    if backend != "gpu":
+        return "jax", num_warps
+    return "pallas_load", AUTO_FPS_WARPS if num_warps is None else num_warps
 
 
 def farthest_point_sampling_batched(
@@ -93,11 +105,13 @@ def farthest_point_sampling_batched(
     impl "jax": the vmapped loop; "pallas": one Pallas kernel per batch element (Triton on a
     GPU, the Pallas interpreter on other backends), identical indices; "pallas_load": the same
     kernel reading the last chosen point by index (no masked reductions), identical indices;
-    `num_warps` (GPU only) overrides Triton's warps per kernel; "auto": "pallas" on a
-    GPU (Neural MP TTO 0.317 vs 0.424 s per plan on an H200,
-    `benchmarks/results/2026-12-13_neural_mp_tto_fps_h200.json`), else "jax"."""
-    if impl == "auto":
-        impl = "pallas" if jax.default_backend() == "gpu" else "jax"
+    `num_warps` (GPU only) overrides Triton's warps per kernel; "auto": "pallas_load" with
+    `AUTO_FPS_WARPS` warps on a GPU, else "jax". On an H200 the SA1 sampling of a TTO plan
+    (100 clouds x 8192 points -> 128 centres, 100 calls) took 46.7 ms as "pallas", 29.7 ms as
+    "pallas_load" and 13.9 ms as "pallas_load" with 8 warps, and a whole TTO plan 0.318 s with
+    "pallas" vs 0.304 s with "pallas_load" (0.424 s with "jax" on 2026-12-13;
+    `benchmarks/results/2026-12-22_neural_mp_tto_fps_h200.json`)."""
+    impl, num_warps = resolve_fps_impl(impl, num_warps, jax.default_backend())
     if impl == "jax":
         return jax.vmap(farthest_point_sampling, in_axes=(0, None))(points, num_samples)
     if impl not in _FPS_KERNELS:

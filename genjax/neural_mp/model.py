@@ -74,7 +74,8 @@ class PolicyConfig:
         "auto",
         doc="farthest point sampling: 'jax' (vmapped loop), 'pallas' (one on-chip kernel per "
         "cloud, Triton on GPUs; same indices), 'pallas_load' (that kernel reading the last "
-        "chosen point by index; same indices) or 'auto' (pallas on a GPU, else jax)",
+        "chosen point by index; same indices) or 'auto' (pallas_load with 8 Triton warps on a "
+        "GPU, else jax)",
         choices=("jax", "pallas", "pallas_load", "auto"),
     )
     delta_scale: float = field(

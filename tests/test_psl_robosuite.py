@@ -546,3 +546,38 @@ def test_plain_grasp_aims_at_the_stage_start_top_centre():
     np.testing.assert_allclose(sc.extend_obs(Step, obs, [])["object_pos"], [0.61, -0.2, 0.05])
     sc.grasp_xy = None  # nothing measured: the live estimate
     np.testing.assert_allclose(sc.extend_obs(Step, obs, [])["object_pos"], obs["object_pos"])
+
+
+@pytest.mark.parametrize("height,slow", [(0.156, True), (0.081, False)])  # cereal, can
+def test_a_tall_object_held_by_its_top_is_tracked_slowly(monkeypatch, height, slow):
+    """A grasped object whose cloud is taller than `tall_held` (cereal, milk) hangs from the
+    fingers' top 4 cm: while it is held, planned paths are tracked at `held_track_steps`
+    physics steps per waypoint (a fast swing flung the cereal box 2 m); a can is not, and
+    nothing is once the gripper opens."""
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([0.55, -0.25, 0.83], [0.61, -0.15, 0.83 + height], (400, 3))
+    monkeypatch.setattr(R.P, "object_cloud", lambda *a, **k: pts)
+    sc = object.__new__(R.RobosuiteScene)
+    sc.spec, sc.cfg, sc.segmenter, sc.cloud = R.TASKS["PickPlaceCereal"], R.RobosuiteSceneConfig(), None, None
+    sc.down_rot = sc.hold_rot = np.diag([1.0, -1.0, -1.0])
+    sc.nut_grip, sc.door_est = {}, None
+    calls = []
+
+    class Env:
+        def call(self, op, arrays, **kw):
+            calls.append(kw["steps_per"])
+            return {}, {}
+
+    sc.env, sc._set_state = Env(), lambda hdr: None
+
+    class Step:
+        target, condition = "cereal", "grasp"
+
+    sc.stage_rot(Step, [])
+    path = np.zeros((3, 7))
+    sc.gripper = 0.04  # open: the reach to the object
+    sc.track(path)
+    sc.gripper = 0.0  # closed on it: the transport
+    sc.track(path)
+    cfg = sc.cfg
+    assert calls == [cfg.track_steps, cfg.held_track_steps if slow else cfg.track_steps]

@@ -534,6 +534,10 @@ class RobosuiteSceneConfig:
     door_open: float = 0.3  # rad: the door's opened condition (robosuite's success threshold)
     door_standoff: float = 0.08  # m out from the lever (along the panel normal): pre-grasp TCP
     held_track_steps: int = 16  # physics steps per waypoint while a nut hangs from its handle
+    #: m: a grasped object whose cloud is taller than this (cereal 0.16, milk 0.15; can 0.08,
+    #: bread 0.05) hangs from its top few cm (the policy's `max_depth` 4 cm): held, it is
+    #: tracked at `held_track_steps` as a nut is (a fast swing flung such boxes off the arm)
+    tall_held: float = 0.1
 
 
 def scripted_policy(task: str | None = None):
@@ -755,6 +759,7 @@ class RobosuiteScene:
         self.wrist: dict | None = None
         self.wrist_s: list[float] = []  # seconds per wrist render round trip
         self._grasped: str | None = None  # target of the last grasp stage (a place's object)
+        self._grasped_tall = False  # ... and whether it hangs from its top (`cfg.tall_held`)
         self.grasp_xy: np.ndarray | None = None  # a plain grasp's stage-start `top_centre`
 
     # --------------------------------------------------------------- state
@@ -770,6 +775,7 @@ class RobosuiteScene:
                 self.env.step(np.zeros(self.env.action_size))
         self.gripper = 0.04
         self.nut_grip, self.nut_handle, self.nut_calib = {}, None, []
+        self._grasped_tall = False
         self.segmenter.boxes = {}
         frames = self.frames()
         for label, (_, signs) in self.spec.regions.items():  # static bins: once per episode
@@ -787,7 +793,7 @@ class RobosuiteScene:
         nuts = self.spec.nuts
         self._rot_alts = []
         if step.condition == "grasp":
-            self._grasped, self.grasp_xy = step.target, None
+            self._grasped, self.grasp_xy, self._grasped_tall = step.target, None, False
         if self.spec.door and step.target == self.spec.door[0]:
             handle, panel = (P.object_cloud(frames, self.segmenter, lab, self.cloud)
                              for lab in self.spec.door)  # fmt: skip
@@ -806,6 +812,7 @@ class RobosuiteScene:
                 off = np.array([centre[0] - h[0], centre[1] - h[1], 0.0])
                 self.nut_grip[step.target] = (self.hold_rot.T @ off, self.hold_rot.T @ d)
             elif len(pts):
+                self._grasped_tall = float(np.ptp(pts[:, 2])) > self.cfg.tall_held
                 self.grasp_xy = top_centre(pts)  # the arm elsewhere: the top face in view
                 yaw = grasp_yaw(pts, self.down_rot[:, 1])
                 self.hold_rot = rot_z(yaw) @ self.down_rot
@@ -1026,8 +1033,9 @@ class RobosuiteScene:
     # --------------------------------------------------------------- control
     def track(self, path: np.ndarray) -> None:
         """Tracks a planned joint path [T, 7] in the peer; slower with a nut held by its
-        handle (a fast swing shakes it out of the fingers)."""
-        held = self._held_nut() and self.gripper < self.cfg.close_threshold
+        handle or a tall object by its top (a fast swing shakes it out of the fingers)."""
+        closed = self.gripper < self.cfg.close_threshold
+        held = closed and (self._held_nut() or self._grasped_tall)
         steps = self.cfg.held_track_steps if held else self.cfg.track_steps
         hdr, _ = self.env.call("psl_track", {"path": np.asarray(path, np.float64)},
                                resolution=self.cfg.track_resolution,

@@ -10,9 +10,13 @@ registered while any wrapper of it lives.
 
 Measured on an H200 (`benchmarks/results/2026-12-22_warp_resume_refcount_h200.json`):
 without the counts, a resumed grasp_handle run under Warp's graphs crashed at its first
-evaluation (as 5 of 5 resumed runs did on 2026-12-19/20) and so did a fresh one at its
-update-50 evaluation; with them, the same runs evaluated, fresh and resumed. Set
-`GENJAX_WARP_STREAM_REFCOUNT=0` to leave warp as it is (to reproduce the crash).
+evaluation (as 5 of 5 resumed runs did on 2026-12-19/20) and a fresh one crashed at its
+update-50 evaluation; with them, the same probe resumed and evaluated under the graphs (1 of
+1; the long fresh run was not repeated with them). Set `GENJAX_WARP_STREAM_REFCOUNT=0` to
+leave warp as it is (to reproduce the crash).
+
+Two notions of "installed": `install` marks the `core` it wrapped (wrapping twice would
+stack a second layer of counts), `ensure` / `active` track this process's warp runtime.
 """
 
 from __future__ import annotations

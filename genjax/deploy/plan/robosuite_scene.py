@@ -536,7 +536,9 @@ class RobosuiteSceneConfig:
     held_track_steps: int = 16  # physics steps per waypoint while a nut hangs from its handle
     #: m: a grasped object whose cloud is taller than this (cereal 0.16, milk 0.15; can 0.08,
     #: bread 0.05) hangs from its top few cm (the policy's `max_depth` 4 cm): held, it is
-    #: tracked at `held_track_steps` as a nut is (a fast swing flung such boxes off the arm)
+    #: tracked at `held_track_steps` as a nut is (a fast swing flung such boxes off the arm).
+    #: Not the sequencer's "tall" (a pre-grasp raised by `grasp_clearance`, a reach question):
+    #: this is how the object hangs once held, read from its stage-start cloud
     tall_held: float = 0.1
 
 

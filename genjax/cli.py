@@ -188,7 +188,7 @@ def eval_base_env(env, env_cfg, resume: bool, backend: str):
 #: physics): a resumed run may change these (and only these).
 RESUME_MAY_DIFFER = frozenset({"num_updates", "eval_every", "checkpoint_every",
                                "updates_per_call", "max_seconds", "num_eval_episodes",
-                               "keep_best", "warp_graph_mode"})  # fmt: skip
+                               "keep_best", "warp_graph_mode", "early_stop_patience"})  # fmt: skip
 
 
 def check_resume(record: dict, old: dict, out: str) -> None:
@@ -346,6 +346,14 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     # steps actually run (a wall-clock budget can stop before the planned `total`)
     done = log.records[-1]["env_steps"] if log.records else 0
     summary = {"train_wall_s": round(train_s, 1), "env_steps": done, "policy": "last", **ev}
+    if "early_stop/best_update" in result.metrics:
+        best_u = int(result.metrics["early_stop/best_update"])
+        summary["early_stop"] = {"update": int(result.metrics["update"]), "best_update": best_u}
+        print(
+            f"[genjax] early stop at update {int(result.metrics['update'])}: no better held-out "
+            f"evaluation in the {ppo_cfg.early_stop_patience} updates since update {best_u}",
+            flush=True,
+        )
     print(
         f"[genjax] final evaluation over {n_eval} held-out episodes: "
         f"success_rate={ev.get('eval/success_rate', float('nan')):.3f} "

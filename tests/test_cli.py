@@ -139,3 +139,13 @@ def test_resumed_warp_gpu_runs_evaluate_without_cuda_graphs(capsys, monkeypatch)
     assert cli.eval_base_env(task, explicit, True, "gpu") is None  # the user's choice
     assert cli.eval_base_env(task, GraspHandleConfig(impl="jax"), True, "gpu") is None
     assert cli.eval_base_env(task, PickConfig(impl="warp"), True, "gpu") is None  # resumes fine
+
+
+def test_full_presets_stop_early_as_the_thesis():
+    """The full PPO presets carry the thesis' early stop: 200 updates without a better
+    held-out evaluation for pick/place, 100 for the others; quick runs never stop early."""
+    from experiments.manipgen import SKILLS
+
+    got = {name: mod.presets()["full"]["ppo"]["early_stop_patience"] for name, mod in SKILLS.items()}
+    assert got == {"pick": 200, "place": 200, "grasp_handle": 100, "open": 100, "close": 100}
+    assert all("early_stop_patience" not in m.presets()["quick"]["ppo"] for m in SKILLS.values())

@@ -235,3 +235,54 @@ def test_max_seconds_stops_early_and_still_evaluates(tmp_path):
     config = dataclasses.replace(config, num_updates=4, max_seconds=0.0)
     train(PointMass(), config, lambda s, m: more.append(m["update"]), str(tmp_path), resume=True)
     assert more == [4.0]
+
+
+def test_early_stop_after_patience_updates_without_a_better_evaluation(tmp_path):
+    """The thesis' early stop: training ends once `early_stop_patience` updates have passed
+    since the best held-out evaluation; the count survives a resume (`best_eval.json`)."""
+    import json
+
+    from genjax.rl.ppo import train
+
+    history = []
+    config = small_config(num_envs=128, minibatch_size=512, num_updates=40, updates_per_call=1,
+                          eval_every=1, num_eval_episodes=256, early_stop_patience=3,
+                          checkpoint_every=1)  # fmt: skip
+    ckpt = str(tmp_path / "ckpt")
+    result = train(FarIsSuccess(), config, lambda s, m: history.append(m), checkpoint_dir=ckpt)
+    evals = [(m["eval/success_rate"], m["eval/episode_reward"], int(m["update"])) for m in history]
+    best = max(evals)
+    stopped = int(history[-1]["update"])
+    assert stopped == best[2] + 3 < 40, evals  # stopped early, three updates after the best
+    assert history[-1]["early_stop/best_update"] == best[2]
+    assert result.best_metrics["update"] == best[2]
+    with open(tmp_path / "ckpt" / "best_eval.json") as f:
+        assert json.load(f)["update"] == best[2]
+    # Resumed, the run keeps counting from the stored best: one more update, then it stops.
+    more = []
+    train(FarIsSuccess(), config, lambda s, m: more.append(m), checkpoint_dir=ckpt, resume=True)
+    assert [int(m["update"]) for m in more] == [stopped + 1], more
+    # Patience 0 (the default): no early stop.
+    plain = []
+    train(FarIsSuccess(), dataclasses.replace(config, early_stop_patience=0, num_updates=8),
+          lambda s, m: plain.append(m))  # fmt: skip
+    assert int(plain[-1]["update"]) == 8
+
+
+def test_kl_at_zero_learning_rate_is_zero_with_rollout_statistics():
+    """With `loss_obs_stats='rollout'` the SGD epochs see the policy that acted: at a zero
+    learning rate KL and clipping are exactly 0 even while the observation statistics move
+    (their first update jumps from the prior mean 0 / var 1); with 'updated' (Brax,
+    rl_games) the statistics' drift alone shows up as KL and clipped samples."""
+    from genjax.rl.ppo import train
+
+    config = small_config(learning_rate=1e-12, lr_schedule="fixed", num_updates=2,
+                          updates_per_call=1)  # fmt: skip
+    got = {}
+    for mode in ("rollout", "updated"):
+        history = []
+        train(PointMass(), dataclasses.replace(config, loss_obs_stats=mode),
+              lambda s, m, h=history: h.append(m))  # fmt: skip
+        got[mode] = (history[0]["kl"], history[0]["clip_fraction"])
+    assert got["rollout"][0] < 1e-9 and got["rollout"][1] == 0.0, got
+    assert got["updated"][0] > 1e-3 and got["updated"][1] > 0.0, got

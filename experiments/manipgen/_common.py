@@ -1,9 +1,10 @@
 """PPO-expert presets shared by the ManipGen local skills; a skill file states only its env.
 
 `full`: the thesis/released configuration (8192 envs, 32-step unrolls, 5 epochs, minibatch
-16384, adaptive KL, 500 updates max; early stop after 100 without improvement in the thesis)
-for one GPU. `quick`: a small but real run that fits a 2-core CPU in minutes (same algorithm
-and env, 64 worlds, 40 updates).
+16384, adaptive KL, 500 updates max, early stop once `patience` updates pass without a better
+held-out evaluation: 200 for pick/place, 100 for the others, as in the thesis) for one GPU.
+`quick`: a small but real run that fits a 2-core CPU in minutes (same algorithm and env, 64
+worlds, 40 updates).
 """
 
 from __future__ import annotations
@@ -35,10 +36,11 @@ QUICK_PPO: dict[str, Any] = {
 
 
 def ppo_presets(
-    full_env: dict[str, Any], quick_env: dict[str, Any]
+    full_env: dict[str, Any], quick_env: dict[str, Any], patience: int = 100
 ) -> dict[str, dict[str, dict[str, Any]]]:
-    """{preset: {"env": env overrides, "ppo": PPOConfig overrides}}, fresh dicts per call."""
+    """{preset: {"env": env overrides, "ppo": PPOConfig overrides}}, fresh dicts per call;
+    `patience` = the full preset's `early_stop_patience` (updates)."""
     return {
-        "full": {"env": dict(full_env), "ppo": dict(FULL_PPO)},
+        "full": {"env": dict(full_env), "ppo": {**FULL_PPO, "early_stop_patience": patience}},
         "quick": {"env": dict(quick_env), "ppo": dict(QUICK_PPO)},
     }

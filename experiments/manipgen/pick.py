@@ -23,4 +23,6 @@ ENV = "pick"
 
 def presets() -> dict[str, dict[str, dict[str, Any]]]:
     """{preset: {"env": env overrides, "ppo": PPOConfig overrides}}."""
-    return ppo_presets(full_env={"impl": "warp"}, quick_env={"num_clutter": 0, "num_obstacles": 0})
+    return ppo_presets(
+        full_env={"impl": "warp"}, quick_env={"num_clutter": 0, "num_obstacles": 0}, patience=200
+    )

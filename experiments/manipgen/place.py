@@ -25,4 +25,5 @@ def presets() -> dict[str, dict[str, dict[str, Any]]]:
             "grasp_check": False,
             "grasp_candidates": 64,
         },
+        patience=200,
     )

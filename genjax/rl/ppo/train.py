@@ -18,6 +18,7 @@ import dataclasses
 import functools
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -33,6 +34,7 @@ from jax.sharding import PartitionSpec as P
 from envs_mjx.core.config import ConfigError, field, to_dict, validate
 from envs_mjx.core.env import Env, State
 from envs_mjx.core.wrappers import RandomizationFn, wrap_for_training
+from genjax.atomic import write_json
 from genjax.normalize import RunningStats, denormalize, init_stats, normalize, update_stats
 from genjax.rl.ppo import acting, losses
 from genjax.rl.ppo.networks import NetworkConfig, PolicyFn, PPONetworks, make_ppo_networks
@@ -98,6 +100,15 @@ class PPOConfig:
     normalize_observations: bool = field(
         True, doc="running mean/std observation normalisation (clip +-5)"
     )
+    loss_obs_stats: str = field(
+        "rollout",
+        doc="observation statistics the SGD epochs normalise with: 'rollout' = the ones the "
+        "behaviour policy acted with (the KL and the ratio then measure the parameter change "
+        "only; the rollout's data updates the statistics after the epochs), 'updated' = "
+        "already merged with the rollout's data (Brax, rl_games; their drift alone gave "
+        "KL 0.13 and 25 % clipped samples at a zero learning rate on pick)",
+        choices=("rollout", "updated"),
+    )
     normalize_value: bool = field(
         True, doc="value net predicts normalised returns (rl_games normalize_value)"
     )
@@ -130,6 +141,13 @@ class PPOConfig:
         True,
         doc="return (and so export) the policy of the best held-out evaluation of this run "
         "(success rate, then return), not the last one (the thesis' save-best)",
+    )
+    early_stop_patience: int = field(
+        0,
+        doc="stop once this many updates have passed since the best held-out evaluation "
+        "(success rate, then return) without a better one; 0 = never (thesis: 200 for "
+        "pick/place, 100 for the others)",
+        low=0,
     )
     max_seconds: float = field(
         0.0,
@@ -331,7 +349,7 @@ def _update(ts: TrainState, env_state: State, *, env, networks, optimizer, confi
         optimizer=optimizer,
         config=config,
         old_log_std=ts.params["policy"]["params"]["log_std"],
-        obs_stats=obs_stats,
+        obs_stats=ts.obs_stats if config.loss_obs_stats == "rollout" else obs_stats,
     )
     epoch = functools.partial(
         _epoch,
@@ -576,6 +594,15 @@ def train(
     metrics: dict[str, float] = {}
     last_episode: dict[str, float] = {}
     best: tuple[tuple[float, float], Any, dict] | None = None  # (score, host params, metrics)
+    # The best evaluation's (score, update) of the whole run, written beside the checkpoints
+    # (`best_eval.json`) so early stopping counts across a resume; the best *policy* is only
+    # kept in this process (`keep_best`).
+    best_eval: tuple[tuple[float, float], int] | None = None
+    best_path = None if checkpoint_dir is None else os.path.join(checkpoint_dir, "best_eval.json")
+    if best_path is not None and resume and os.path.exists(best_path):
+        with open(best_path) as f:
+            stored_best = json.load(f)
+        best_eval = (tuple(stored_best["score"]), int(stored_best["update"]))
 
     def save(update: int):
         meta = {
@@ -618,6 +645,7 @@ def train(
             last or update // config.checkpoint_every > prev // config.checkpoint_every
         ):
             save(update)
+        stop = False
         if evaluator is not None and (
             last or (config.eval_every and update // config.eval_every > prev // config.eval_every)
         ):
@@ -627,9 +655,17 @@ def train(
             score = (metrics.get("eval/success_rate", 0.0), metrics.get("eval/episode_reward", 0.0))
             if config.keep_best and (best is None or score > best[0]):
                 best = (score, jax.device_get((ts.obs_stats, ts.params["policy"])), dict(metrics))
+            if best_eval is None or score > best_eval[0]:
+                best_eval = (score, update)
+                if best_path is not None:
+                    write_json(best_path, {"score": list(score), "update": update})
+            patience = config.early_stop_patience
+            stop = bool(patience) and not last and update - best_eval[1] >= patience
+            if stop:
+                metrics["early_stop/best_update"] = float(best_eval[1])
         if progress_fn is not None:
             progress_fn(update * steps_per_update, metrics)
-        if last:
+        if last or stop:
             break
 
     if ckpt is not None:

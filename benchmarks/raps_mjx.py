@@ -33,6 +33,7 @@ def run_task(
     seed: int = 0,
     seconds: float = 0.0,
     on_progress=None,
+    sets: dict[str, dict[str, str]] | None = None,
 ) -> dict:
     import jax
 
@@ -49,9 +50,10 @@ def run_task(
     ppo["seed"] = seed
     if seconds:
         ppo["max_seconds"] = seconds
-    raps = RapsConfig(**preset["raps"])
-    env = RapsWrapper(envs_mjx.make(task, **preset["env"]), raps)
-    cfg = apply_overrides(PPOConfig(), ppo)
+    sets = sets or {}  # overrides checked before the env is built: a bad field fails at once
+    cfg = apply_overrides(apply_overrides(PPOConfig(), ppo), sets.get("ppo"))
+    raps = apply_overrides(RapsConfig(**preset["raps"]), sets.get("raps"))
+    env = RapsWrapper(envs_mjx.make(task, **{**preset["env"], **sets.get("env", {})}), raps)
     curve, t0 = [], time.perf_counter()
     steps_per_primitive = float(sum(raps.primitive_steps()) / raps.num_primitives)
 
@@ -117,12 +119,30 @@ def main(argv=None) -> int:
         default=0.0,
         help="wall-clock budget per task (PPO max_seconds, compile included); 0 = none",
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override a preset field; SECTION is env, raps or ppo (e.g. "
+        "ppo.network.init_log_std=-1); repeatable",
+    )
     p.add_argument("--export", default=None, help="export the final policies under this dir")
     p.add_argument("--json", default=None, help="write results here (atomically)")
     a = p.parse_args(argv)
+    from envs_mjx.core.config import ConfigError
     from experiments.raps import EXPERIMENTS
 
+    sets: dict[str, dict[str, str]] = {}
+    for item in a.set:
+        key, eq, value = item.partition("=")
+        section, _, name = key.partition(".")
+        if not eq or not name or section not in ("env", "raps", "ppo"):
+            raise ConfigError(f"--set: expected SECTION.FIELD=VALUE (env|raps|ppo), got {item!r}")
+        sets.setdefault(section, {})[name] = value
+
     out = {"benchmark": "raps_mjx", "preset": "small" if a.small else "full", "tasks": []}
+    out["sets"] = a.set
 
     def write(partial: dict | None = None) -> None:
         if not a.json:
@@ -142,6 +162,7 @@ def main(argv=None) -> int:
                 a.seed,
                 a.seconds_per_task,
                 on_progress=lambda t, c: write({"task": t, "partial": True, "curve": c}),
+                sets=sets,
             )
         )
         write()

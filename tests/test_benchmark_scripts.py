@@ -167,3 +167,17 @@ def test_neural_mp_fps_only_benchmark_times_each_kernel_and_checks_indices(tmp_p
     for row in fps["rows"].values():
         assert row["same_indices_as_first"] is True and len(row["s_all"]) == 1
         assert row["s_median"] > 0
+
+
+def test_raps_mjx_set_overrides_name_the_bad_field():
+    """`raps_mjx.py --set SECTION.FIELD=VALUE`: a malformed item and an unknown field are
+    one-line errors naming them, raised before any env is built or trained."""
+    from envs_mjx.core.config import ConfigError
+
+    mod = _load("raps_mjx")
+    with pytest.raises(ConfigError, match="--set: expected SECTION.FIELD=VALUE"):
+        mod.main(["--small", "--tasks", "raps_lift", "--set", "init_log_std=-1"])
+    with pytest.raises(ConfigError, match="init_log_stdd: unknown field"):
+        mod.main(["--small", "--tasks", "raps_lift", "--set", "ppo.network.init_log_stdd=-1"])
+    with pytest.raises(ConfigError, match="horizon"):
+        mod.main(["--small", "--tasks", "raps_lift", "--set", "raps.horizon=0"])

@@ -2,7 +2,11 @@
 pre-grasp (the reward's own key-point metric picks it): to a point `--back` m behind it along
 its approach axis for the first 50 steps, then onto it; the env's own terminal phase (close +
 3 cm pull) and success test follow. Per-world door/drawer randomisation as in training.
-`--policy zero|random` gives the returns of standing still and of PPO's initial N(0, 1) policy.
+`--policy zero|random` gives the returns of standing still and of PPO's initial N(0, 1) policy;
+`--policy export:DIR` runs an exported PPO expert (`genjax train grasp_handle`) in the env it
+was trained in (its `env_config`; `--impl` still picks the backend), and `--env-from DIR` runs
+any policy in that env. The JSON splits success by the final key-point distance to the nearest
+pre-grasp: failures far from every pre-grasp are the policy's, failures on one are the grasp's.
 
 Usage: python benchmarks/grasp_handle_expert.py [--impl warp|jax] [--worlds N] [--json OUT]
 (CPU: warp compiles this env in ~30 s, jax in minutes.)
@@ -34,17 +38,37 @@ def main() -> None:
     p.add_argument(
         "--policy",
         default="expert",
-        choices=("expert", "zero", "random"),
-        help="expert; zero actions; or N(0, 1) actions clipped to [-1, 1] (PPO's initial policy)",
+        help="expert; zero actions; random = N(0, 1) actions clipped to [-1, 1] (PPO's initial "
+        "policy); export:DIR = an exported PPO policy",
     )
+    p.add_argument("--env-from", default="", help="an export dir whose env_config to use")
     p.add_argument("--sampling", default="ball", choices=("ball", "shell"), help="init_sampling")
     p.add_argument("--json", default="")
     a = p.parse_args()
-    kw = {"impl": a.impl, "grasp_candidates": 256, "num_grasps": 64, "asset.kind": a.kind}
-    kw["init_sampling"] = a.sampling
-    if a.impl == "warp":  # the grasp check batches 6 trials per candidate
-        kw["naconmax"] = 48 * max(a.worlds, 256 * 6)
-    env = envs_mjx.make("grasp_handle", **kw)
+    policy_fn, env_from = None, a.env_from
+    if a.policy.startswith("export:"):
+        from genjax.export import load_policy
+
+        env_from = env_from or a.policy.split(":", 1)[1]
+        policy_fn = load_policy(a.policy.split(":", 1)[1], prefer="weights")
+    elif a.policy not in ("expert", "zero", "random"):
+        raise SystemExit(f"error: --policy: expected expert|zero|random|export:DIR, got {a.policy!r}")
+    if env_from:
+        from envs_mjx.core.config import from_dict
+        from envs_mjx.skills.grasp_handle import GraspHandleConfig, GraspHandleEnv
+
+        with open(os.path.join(env_from, "policy.json")) as f:
+            env_cfg = json.load(f)["metadata"]["env_config"]
+        env_cfg["impl"] = a.impl
+        if a.impl == "warp":
+            env_cfg["naconmax"] = 48 * max(a.worlds, 256 * 6)
+        env = GraspHandleEnv(from_dict(GraspHandleConfig, env_cfg))
+    else:
+        kw = {"impl": a.impl, "grasp_candidates": 256, "num_grasps": 64, "asset.kind": a.kind}
+        kw["init_sampling"] = a.sampling
+        if a.impl == "warp":  # the grasp check batches 6 trials per candidate
+            kw["naconmax"] = 48 * max(a.worlds, 256 * 6)
+        env = envs_mjx.make("grasp_handle", **kw)
     cfg = env.config
     benv = wrap_for_training(
         env, env.episode_length, 1, env.randomization_fn(), num_worlds=a.worlds
@@ -68,6 +92,8 @@ def main() -> None:
             t, k = xs
             if a.policy == "expert":
                 act = jax.vmap(lambda d: expert(d, t))(s.data)
+            elif policy_fn is not None:
+                act = policy_fn(s.obs)
             elif a.policy == "zero":
                 act = jnp.zeros((a.worlds, 6))
             else:
@@ -81,11 +107,20 @@ def main() -> None:
 
     t0 = time.time()
     succ, dist, rew = jax.device_get(run(jax.random.split(jax.random.PRNGKey(1), a.worlds)))
+    final_succ, final_dist = np.asarray(succ)[-1], np.asarray(dist)[-2]
+    bins = [(0.0, 0.01), (0.01, 0.02), (0.02, 0.05), (0.05, np.inf)]
+    by_distance = {}
+    for lo, hi in bins:
+        m = (final_dist >= lo) & (final_dist < hi)
+        by_distance[f"{lo:.2f}-{hi:.2f} m"] = {
+            "worlds": int(m.sum()),
+            "success_rate": float(final_succ[m].mean()) if m.any() else None,
+        }
     res = {
         "env": "grasp_handle",
         "impl": a.impl,
         "policy": a.policy,
-        "kind": a.kind,
+        "kind": env.config.asset.kind,
         "init_sampling": a.sampling,
         "worlds": a.worlds,
         "grasps_kept": len(env.grasps),
@@ -96,6 +131,8 @@ def main() -> None:
             "end": float(dist[-2].mean()),
         },
         "episode_return": float(np.asarray(rew).sum(0).mean()),
+        "success_by_final_keypoint_distance": by_distance,
+        "env_from": env_from or None,
         "wall_s": round(time.time() - t0, 1),
         "backend": jax.default_backend(),
     }

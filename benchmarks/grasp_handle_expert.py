@@ -45,29 +45,31 @@ def main() -> None:
     p.add_argument("--sampling", default="ball", choices=("ball", "shell"), help="init_sampling")
     p.add_argument("--json", default="")
     a = p.parse_args()
-    policy_fn, env_from = None, a.env_from
+    from genjax.imitation.dagger import load_teacher  # an export's policy + its env config
+
+    policy_fn, env_cfg = None, None
     if a.policy.startswith("export:"):
-        from genjax.export import load_policy
-
-        env_from = env_from or a.policy.split(":", 1)[1]
-        policy_fn = load_policy(a.policy.split(":", 1)[1], prefer="weights")
+        skill, env_cfg, policy_fn = load_teacher(a.policy.split(":", 1)[1])
     elif a.policy not in ("expert", "zero", "random"):
-        raise SystemExit(f"error: --policy: expected expert|zero|random|export:DIR, got {a.policy!r}")
-    if env_from:
+        raise SystemExit(
+            f"error: --policy: expected expert|zero|random|export:DIR, got {a.policy!r}"
+        )
+    if a.env_from:
+        skill, env_cfg, _ = load_teacher(a.env_from)
+    naconmax = 48 * max(a.worlds, 256 * 6)  # warp: the grasp check batches 6 trials per candidate
+    if env_cfg is not None:  # the env the expert was trained in, as DAgger rebuilds a teacher's
         from envs_mjx.core.config import from_dict
-        from envs_mjx.skills.grasp_handle import GraspHandleConfig, GraspHandleEnv
 
-        with open(os.path.join(env_from, "policy.json")) as f:
-            env_cfg = json.load(f)["metadata"]["env_config"]
-        env_cfg["impl"] = a.impl
-        if a.impl == "warp":
-            env_cfg["naconmax"] = 48 * max(a.worlds, 256 * 6)
-        env = GraspHandleEnv(from_dict(GraspHandleConfig, env_cfg))
+        if skill != "grasp_handle":
+            raise SystemExit(f"error: --policy/--env-from: a {skill!r} export, not grasp_handle")
+
+        env_cfg = dict(env_cfg, impl=a.impl, **({"naconmax": naconmax} if a.impl == "warp" else {}))
+        env = envs_mjx.make(skill, config=from_dict(type(envs_mjx.default_config(skill)), env_cfg))
     else:
         kw = {"impl": a.impl, "grasp_candidates": 256, "num_grasps": 64, "asset.kind": a.kind}
         kw["init_sampling"] = a.sampling
-        if a.impl == "warp":  # the grasp check batches 6 trials per candidate
-            kw["naconmax"] = 48 * max(a.worlds, 256 * 6)
+        if a.impl == "warp":
+            kw["naconmax"] = naconmax
         env = envs_mjx.make("grasp_handle", **kw)
     cfg = env.config
     benv = wrap_for_training(
@@ -132,7 +134,7 @@ def main() -> None:
         },
         "episode_return": float(np.asarray(rew).sum(0).mean()),
         "success_by_final_keypoint_distance": by_distance,
-        "env_from": env_from or None,
+        "env_from": a.env_from or (a.policy.split(":", 1)[1] if policy_fn is not None else None),
         "wall_s": round(time.time() - t0, 1),
         "backend": jax.default_backend(),
     }

@@ -141,8 +141,8 @@ def main(argv=None) -> int:
             raise ConfigError(f"--set: expected SECTION.FIELD=VALUE (env|raps|ppo), got {item!r}")
         sets.setdefault(section, {})[name] = value
 
-    out = {"benchmark": "raps_mjx", "preset": "small" if a.small else "full", "tasks": []}
-    out["sets"] = a.set
+    preset_name = "small" if a.small else "full"
+    out = {"benchmark": "raps_mjx", "preset": preset_name, "sets": a.set, "tasks": []}
 
     def write(partial: dict | None = None) -> None:
         if not a.json:
@@ -151,7 +151,7 @@ def main(argv=None) -> int:
         write_json(a.json, doc)
 
     for task in a.tasks.split(","):
-        preset = EXPERIMENTS[task].presets()["small" if a.small else "full"]
+        preset = EXPERIMENTS[task].presets()[preset_name]
         out["tasks"].append(
             run_task(
                 task,

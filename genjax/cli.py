@@ -191,6 +191,17 @@ RESUME_MAY_DIFFER = frozenset({"num_updates", "eval_every", "checkpoint_every",
                                "keep_best", "warp_graph_mode", "early_stop_patience"})  # fmt: skip
 
 
+def early_stop_summary(metrics: dict, patience: int) -> tuple[dict, str] | None:
+    """({update, best_update} for eval.json, a log line) when `train` stopped early (its
+    last metrics carry `early_stop/best_update`), else None."""
+    if "early_stop/best_update" not in metrics:
+        return None
+    update, best = int(metrics["update"]), int(metrics["early_stop/best_update"])
+    line = (f"[genjax] early stop at update {update}: no better held-out evaluation in the "
+            f"{patience} updates since update {best}")  # fmt: skip
+    return {"update": update, "best_update": best}, line
+
+
 def check_resume(record: dict, old: dict, out: str) -> None:
     """Raises ConfigError naming the first env/PPO field of `record` (this invocation's
     config) that differs from `old` (the config.json of the run being resumed in `out`),
@@ -346,14 +357,10 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     # steps actually run (a wall-clock budget can stop before the planned `total`)
     done = log.records[-1]["env_steps"] if log.records else 0
     summary = {"train_wall_s": round(train_s, 1), "env_steps": done, "policy": "last", **ev}
-    if "early_stop/best_update" in result.metrics:
-        best_u = int(result.metrics["early_stop/best_update"])
-        summary["early_stop"] = {"update": int(result.metrics["update"]), "best_update": best_u}
-        print(
-            f"[genjax] early stop at update {int(result.metrics['update'])}: no better held-out "
-            f"evaluation in the {ppo_cfg.early_stop_patience} updates since update {best_u}",
-            flush=True,
-        )
+    stopped = early_stop_summary(result.metrics, ppo_cfg.early_stop_patience)
+    if stopped is not None:
+        summary["early_stop"], line = stopped
+        print(line, flush=True)
     print(
         f"[genjax] final evaluation over {n_eval} held-out episodes: "
         f"success_rate={ev.get('eval/success_rate', float('nan')):.3f} "

@@ -181,3 +181,20 @@ def test_raps_mjx_set_overrides_name_the_bad_field():
         mod.main(["--small", "--tasks", "raps_lift", "--set", "ppo.network.init_log_stdd=-1"])
     with pytest.raises(ConfigError, match="horizon"):
         mod.main(["--small", "--tasks", "raps_lift", "--set", "raps.horizon=0"])
+
+
+def test_raps_precision_bounds_the_updates_log_std_needs(tmp_path, monkeypatch):
+    """raps_precision.py's update bound: log_std falls by at most lr per Adam step, 50 steps
+    per update (5 epochs x 10 minibatches) at lr 3e-4: sigma 0.1 needs ceil(ln 10 / 0.015)
+    = 154 updates (the noisy-oracle rollouts themselves are stubbed here)."""
+    import json
+
+    mod = _load("raps_precision")
+    rows = [{"sigma": s, "success": 1.0 - s, "worlds": 4, "wall_s": 0.0} for s in (0.0, 0.1, 0.5, 1.0)]
+    monkeypatch.setattr(mod, "run", lambda worlds, sigmas, seed: rows)
+    out = tmp_path / "p.json"
+    mod.main(["--worlds", "4", "--sigmas", "0,0.1,0.5,1", "--json", str(out)])
+    doc = json.loads(out.read_text())
+    assert doc["ppo_adam_steps_per_update"] == 50 and doc["ppo_learning_rate"] == 3e-4
+    assert doc["updates_to_reach_sigma"] == {"0.1": 154, "0.5": 47}
+    assert doc["rows"] == rows

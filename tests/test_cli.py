@@ -149,3 +149,14 @@ def test_full_presets_stop_early_as_the_thesis():
     got = {name: mod.presets()["full"]["ppo"]["early_stop_patience"] for name, mod in SKILLS.items()}
     assert got == {"pick": 200, "place": 200, "grasp_handle": 100, "open": 100, "close": 100}
     assert all("early_stop_patience" not in m.presets()["quick"]["ppo"] for m in SKILLS.values())
+
+
+def test_early_stop_summary_reports_the_stop_and_its_best_update():
+    """eval.json's `early_stop` entry and the log line come from the trainer's last metrics
+    (`early_stop/best_update`); a run that did not stop early has none."""
+    got = cli.early_stop_summary({"update": 150.0, "early_stop/best_update": 50.0}, 100)
+    assert got is not None
+    entry, line = got
+    assert entry == {"update": 150, "best_update": 50}
+    assert "update 150" in line and "100 updates since update 50" in line
+    assert cli.early_stop_summary({"update": 500.0}, 100) is None

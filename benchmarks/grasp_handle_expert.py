@@ -81,6 +81,8 @@ def main() -> None:
         pos, rot, _, _ = env._tcp(data)
         gp, gr = env._grasps_world(*env._handle_pose(data))
         ee = pos + kp @ rot.T
+        flip = jnp.array([-1.0, -1.0, 1.0])  # the half-turn twin: the reward scores both
+        gp, gr = jnp.concatenate([gp, gp]), jnp.concatenate([gr, gr * flip])
         gk = gp[:, None, :] + jnp.einsum("gij,kj->gki", gr, kp)
         i = jnp.argmin(jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1))
         goal = jnp.where(t < 50, gp[i] - a.back * gr[i][:, 2], gp[i])
@@ -101,14 +103,42 @@ def main() -> None:
             else:
                 act = jnp.clip(jax.random.normal(k, (a.worlds, 6)), -1.0, 1.0)
             s = benv.step(s, act)
-            return s, (s.metrics["success"], s.metrics["reward/grasp_keypoint"], s.reward)
+            q_arm = s.data.qpos[:, env.kin.qpos_adr]
+            return s, (s.metrics["success"], s.metrics["reward/grasp_keypoint"], s.reward, q_arm)
 
         steps = jnp.arange(cfg.episode_length)
         xs = (steps, jax.random.split(jax.random.PRNGKey(2), cfg.episode_length))
-        return jax.lax.scan(body, benv.reset(keys), xs)[1]
+        s0 = benv.reset(keys)
+        return start_features(s0), jax.lax.scan(body, s0, xs)[1]
+
+    def start_features(s0):
+        """Per-world start facts: where the asset stands, where its handle is, how well the
+        start IK met its target and how close the arm starts to a joint limit."""
+        root = s0.data.mocap_pos[:, env.ids.mocap]
+        hp = jax.vmap(lambda d: env._handle_pose(d)[0])(s0.data)
+        return {
+            "distance_m": jnp.linalg.norm(root[:, :2], axis=-1),
+            "bearing_rad": jnp.arctan2(root[:, 1], root[:, 0]),
+            "handle_height_m": hp[:, 2],
+            "handle_reach_m": jnp.linalg.norm(hp - jnp.asarray(env.kin.base_pos), axis=-1),
+            "start_ik_error": s0.info["ik_error"],
+            "start_joint_margin_rad": joint_margin(s0.data.qpos[:, env.kin.qpos_adr]),
+        }
+
+    def joint_margin(q):
+        lo, hi = jnp.asarray(env.kin.lower), jnp.asarray(env.kin.upper)
+        return jnp.min(jnp.minimum(q - lo, hi - q), axis=-1)
 
     t0 = time.time()
-    succ, dist, rew = jax.device_get(run(jax.random.split(jax.random.PRNGKey(1), a.worlds)))
+    feats, (succ, dist, rew, q_arm) = jax.device_get(
+        run(jax.random.split(jax.random.PRNGKey(1), a.worlds))
+    )
+    feats = {k: np.asarray(v) for k, v in feats.items()}
+    feats["step1_keypoint_distance_m"] = np.asarray(dist[0])
+    feats["end_joint_margin_rad"] = np.asarray(joint_margin(jnp.asarray(q_arm[-2])))
+    feats["min_joint_margin_rad"] = np.asarray(
+        jnp.min(jax.vmap(joint_margin)(jnp.asarray(q_arm[:-1])), axis=0)
+    )
     final_succ, final_dist = np.asarray(succ)[-1], np.asarray(dist)[-2]
     bins = [(0.0, 0.01), (0.01, 0.02), (0.02, 0.05), (0.05, np.inf)]
     by_distance = {}
@@ -134,6 +164,12 @@ def main() -> None:
         },
         "episode_return": float(np.asarray(rew).sum(0).mean()),
         "success_by_final_keypoint_distance": by_distance,
+        "far_vs_near": far_vs_near(feats, final_dist),
+        "per_world": {
+            "final_keypoint_distance_m": np.round(final_dist, 4).tolist(),
+            "success": final_succ.astype(int).tolist(),
+            **{k: np.round(v, 4).tolist() for k, v in feats.items()},
+        },
         "env_from": a.env_from or (a.policy.split(":", 1)[1] if policy_fn is not None else None),
         "wall_s": round(time.time() - t0, 1),
         "backend": jax.default_backend(),
@@ -143,6 +179,17 @@ def main() -> None:
         os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
         with open(a.json, "w") as f:
             json.dump(res, f, indent=1)
+
+
+def far_vs_near(feats: dict, final_dist: np.ndarray, far: float = 0.05) -> dict:
+    """Each start feature's quartiles among worlds that end beyond `far` m of every pre-grasp
+    and among the rest: which start facts separate the failed reaches."""
+    m = final_dist >= far
+    out = {"far_worlds": int(m.sum()), "near_worlds": int((~m).sum())}
+    for k, v in feats.items():
+        q = lambda x: np.round(np.percentile(x, [0, 25, 50, 75, 100]), 4).tolist() if len(x) else None
+        out[k] = {"far": q(v[m]), "near": q(v[~m])}
+    return out
 
 
 if __name__ == "__main__":

@@ -59,6 +59,17 @@ def test_keypoint_and_direction_golden():
     assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.3]), rz, gp, gr)) == pytest.approx(
         2 * 0.5 * 2**0.5 / 3, abs=1e-5
     )
+    # ... nor a quarter turn about x (the approach axis z -> y): y -> z moves each by 0.5*sqrt(2).
+    rx = jnp.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.3]), rx, gp, gr)) == pytest.approx(
+        2 * 0.5 * 2**0.5 / 3, abs=1e-5
+    )
+    # A half turn about the approach axis swaps the fingers: the same grasp (its twin) -> 0,
+    # where pairing the key-points in order would give 2 * 1.0 / 3.
+    rz2 = jnp.diag(jnp.array([-1.0, -1.0, 1.0]))
+    assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.3]), rz2, gp, gr)) == pytest.approx(
+        0.0, abs=1e-6
+    )
     # exp(0.5 * min(-g_x - 0.8, 0)): pointing into the face (-g_x = 1) -> 1; sideways -> e^-0.4.
     assert float(_direction_factor(jnp.array(1.0), 0.5, 0.8)) == pytest.approx(1.0)
     assert float(_direction_factor(jnp.array(0.0), 0.5, 0.8)) == pytest.approx(
@@ -208,8 +219,11 @@ def test_grasp_handle_reset_aims_at_the_handle(grasp_env):
     # handle key-point and its approach axis points at one within the rotation noise.
     cfg = grasp_env.config
     s = jax.jit(jax.vmap(grasp_env.reset))(jax.random.split(jax.random.PRNGKey(3), 16))
-    ok = np.asarray(s.info["ik_error"]) < 0.005  # starts the IK reached exactly
-    assert ok.sum() >= 8
+    err = np.asarray(s.info["ik_error"])
+    # reset keeps a start pose the arm reaches (up to init_ik_tries draws and their half-turn
+    # twins): without the retry 1 in 6 door starts ended at a joint limit, IK error ~0.3.
+    assert np.all(err < cfg.init_ik_tolerance), err
+    ok = err < 0.005  # starts the IK reached exactly
     for w in np.flatnonzero(ok):
         d = jax.tree.map(lambda x, w=w: x[w], s.data)
         p, r, _, _ = grasp_env._tcp(d)

@@ -207,6 +207,15 @@ class GraspHandleConfig(ArticulatedSkillConfig):
     init_joint_ratio: float = field(
         0.9, doc="initial joint position ~ U(0, this) x range", low=0.0, high=1.0
     )
+    init_ik_tries: int = field(
+        4,
+        doc="start poses drawn per reset (each with its half-turn twin); the first the arm "
+        "reaches (IK error < init_ik_tolerance) is used, else the nearest",
+        low=1,
+    )
+    init_ik_tolerance: float = field(
+        0.01, doc="IK error (m + rad) below which a start pose counts as reached", low=0.0
+    )
     pull_steps: int = field(40, doc="scripted pulling steps after closing", low=1)
     pull_distance: float = field(
         0.03, doc="scripted pull along the handle's outward axis (m)", low=0.0
@@ -225,11 +234,20 @@ class GraspHandleConfig(ArticulatedSkillConfig):
 
 
 def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w) -> jax.Array:
-    """Mean 5-dof key-point distance (m) from the gripper to the nearest pre-grasp pose."""
+    """Mean 5-dof key-point distance (m) from the gripper to the nearest pre-grasp pose.
+
+    The parallel gripper is symmetric under a half turn about its approach axis, which swaps
+    its +-0.5 key-points: both the gripper and its twin are scored (as if the pre-grasp set held
+    every grasp's twin, as an antipodal sampler drawing both finger orders would), so a
+    pre-grasp whose drawn finger order needs the wrist past its joint limit has its reachable
+    twin."""
     kp = jnp.asarray(_GRIPPER_KEYPOINTS)
     ee = tcp_pos + kp @ tcp_rot.T
+    ee_twin = tcp_pos + kp @ (tcp_rot * jnp.array([-1.0, -1.0, 1.0])).T
     gk = grasp_pos_w[:, None, :] + jnp.einsum("gij,kj->gki", grasp_rot_w, kp)
-    return jnp.min(jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1))
+    d = jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1)
+    d_twin = jnp.mean(jnp.linalg.norm(gk - ee_twin[None], axis=-1), axis=-1)
+    return jnp.minimum(jnp.min(d), jnp.min(d_twin))
 
 
 def _direction_factor(neg_gx, temp, threshold) -> jax.Array:
@@ -709,9 +727,56 @@ class GraspHandleEnv(ArticulatedSkillEnv):
             p = jnp.asarray(self.handle_probs(), jnp.float32)
             hid = jax.random.choice(jax.random.fold_in(key, 1), len(p), p=p)
         centre, kps = self._row(self._grip_centre, hid), self._row(self._keypoints, hid)
-        offset_h, aim_h, noise = start_offset(cfg, centre, kps, k[3])
-        roll = jax.random.uniform(k[4], (), minval=-jnp.pi, maxval=jnp.pi)
+        offset_h, aim_h, noise, roll = self._reachable_start(
+            k[3], k[4], root_pos, root_quat, q0, hid, centre, kps
+        )
         return self.compose(k[0], root_pos, root_quat, q0, offset_h, roll, aim_h, noise, hid)
+
+    def _reachable_start(self, k_offset, k_roll, root_pos, root_quat, q0, hid, centre, kps):
+        """(offset, aim, rotation noise, roll) of a start TCP pose the arm can reach.
+
+        Draws `init_ik_tries` start poses of the sampler and, for each, its half-turn twin
+        about the approach axis (roll + pi: the same gripper and key-points, so the roll stays
+        uniform) and keeps the first whose IK error is below `init_ik_tolerance` (draw order,
+        the drawn roll before its twin); where none is, the one with the lowest error. Without
+        this, 1 in 6 door starts left the arm at a joint limit far from the sampled pose
+        (median IK error 0.33 among them), a start no policy could recover from in 120 steps
+        (`benchmarks/grasp_handle_expert.py`, 2026-12-23)."""
+        cfg = self.config
+        n = cfg.init_ik_tries
+        offsets, aims, noises = jax.vmap(lambda kk: start_offset(cfg, centre, kps, kk))(
+            jax.random.split(k_offset, n)
+        )
+        rolls = jax.random.uniform(k_roll, (n,), minval=-jnp.pi, maxval=jnp.pi)
+        rolls = jnp.stack([rolls, rolls + jnp.pi], axis=1).reshape(-1)  # [2n], twins adjacent
+        rep = lambda x: jnp.repeat(x, 2, axis=0)
+        offsets, aims = rep(offsets), rep(jnp.broadcast_to(aims, offsets.shape))
+        noises = None if noises is None else rep(noises)
+        _, (hp, hr) = self._placed(root_pos, root_quat, q0, hid)
+
+        def err(offset_h, roll, aim_h, noise):
+            pos, rot = self._start_target(hp, hr, hid, offset_h, roll, aim_h, noise)
+            return self.kin.ik(self.q_home, pos, rot)[1]
+
+        if noises is None:
+            errs = jax.vmap(lambda o, r, a_: err(o, r, a_, None))(offsets, rolls, aims)
+        else:
+            errs = jax.vmap(err)(offsets, rolls, aims, noises)
+        ok = errs < cfg.init_ik_tolerance
+        i = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(errs))
+        pick = lambda x: None if x is None else x[i]
+        return offsets[i], aims[i], pick(noises), rolls[i]
+
+    def _start_target(self, hp, hr, hid, offset_h, roll, aim_h=None, rot_noise=None):
+        """World TCP pose (pos [3], rot [3, 3]) of a start given the handle pose (hp, hr):
+        grip centre + `offset_h` (handle frame) aimed at `aim_h` with `roll`, then `rot_noise`."""
+        centre = hp + hr @ self._row(self._grip_centre, hid)
+        tcp_pos = centre + hr @ offset_h
+        aim = centre if aim_h is None else hp + hr @ aim_h
+        tcp_rot = _look_at(aim - tcp_pos, roll)
+        if rot_noise is not None:
+            tcp_rot = rot_noise @ tcp_rot
+        return tcp_pos, tcp_rot
 
     def compose(
         self,
@@ -730,12 +795,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         centre) with `roll` (rad), then rotated by `rot_noise` ([3, 3], world; default none).
         handle_id: int32 [] handle of the multi-handle batch (required there, else unused)."""
         data, (hp, hr) = self._placed(root_pos, root_quat, q0, handle_id)
-        centre = hp + hr @ self._row(self._grip_centre, handle_id)
-        tcp_pos = centre + hr @ offset_h
-        aim = centre if aim_h is None else hp + hr @ aim_h
-        tcp_rot = _look_at(aim - tcp_pos, roll)
-        if rot_noise is not None:
-            tcp_rot = rot_noise @ tcp_rot
+        tcp_pos, tcp_rot = self._start_target(hp, hr, handle_id, offset_h, roll, aim_h, rot_noise)
         data, ik_err = self._arm_at(data, tcp_pos, tcp_rot, jnp.full((2,), FINGER_MAX))
         tcp = self._tcp(data)
         q = self._joint(data)

@@ -739,9 +739,9 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         about the approach axis (roll + pi: the same gripper and key-points, so the roll stays
         uniform) and keeps the first whose IK error is below `init_ik_tolerance` (draw order,
         the drawn roll before its twin); where none is, the one with the lowest error. Without
-        this, 1 in 6 door starts left the arm at a joint limit far from the sampled pose
-        (median IK error 0.33 among them), a start no policy could recover from in 120 steps
-        (`benchmarks/grasp_handle_expert.py`, 2026-12-23)."""
+        this, 31 of 128 door starts missed the sampled pose (IK error > 0.01, the arm at a
+        joint limit), and 14 of them left even a scripted expert > 5 cm from every pre-grasp
+        after 120 steps (`benchmarks/grasp_handle_expert.py`, 2026-12-23)."""
         cfg = self.config
         n = cfg.init_ik_tries
         offsets, aims, noises = jax.vmap(lambda kk: start_offset(cfg, centre, kps, kk))(

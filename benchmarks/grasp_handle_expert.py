@@ -6,7 +6,9 @@ its approach axis for the first 50 steps, then onto it; the env's own terminal p
 `--policy export:DIR` runs an exported PPO expert (`genjax train grasp_handle`) in the env it
 was trained in (its `env_config`; `--impl` still picks the backend), and `--env-from DIR` runs
 any policy in that env. The JSON splits success by the final key-point distance to the nearest
-pre-grasp: failures far from every pre-grasp are the policy's, failures on one are the grasp's.
+pre-grasp: failures far from every pre-grasp are the policy's, failures on one are the grasp's;
+`per_world` lists each world's start facts (distance, bearing, handle height and reach, start
+IK error, joint-limit margins) and `far_vs_near` their quartiles in the two groups.
 
 Usage: python benchmarks/grasp_handle_expert.py [--impl warp|jax] [--worlds N] [--json OUT]
 (CPU: warp compiles this env in ~30 s, jax in minutes.)

@@ -50,7 +50,7 @@ def test_initial_state_distribution(pick_env, rollout):
     dist = np.linalg.norm(tcp - top, axis=-1)
     ik_err = np.asarray(s0.info["ik_error"])
     ok = ik_err < 1e-2
-    assert ok.mean() >= 0.75  # reachable starts: IK converged
+    assert ok.all()  # reachable starts (PickEnv._reachable_start)
     lo, hi = cfg.init_radius, cfg.init_radius + cfg.init_tolerance
     assert np.all((dist[ok] >= lo - 0.01) & (dist[ok] <= hi + 0.01))
     assert np.all(tcp[:, 2] > top[:, 2])  # above the object (half-sphere)
@@ -129,6 +129,44 @@ def test_grasp_check_reaches_the_half_turn_twin(pick_env):
     assert errs[0] > 0.01 and errs[1] < 0.001, errs.tolist()  # the case discriminates
     ok = jax.jit(lambda r: pick_env.scripted_grasp_success(jnp.zeros(3), r))(rot)
     assert bool(ok)
+
+
+def test_reset_start_poses_are_reached(pick_env):
+    """reset's start sampler keeps a pose the arm reaches: over 256 object placements every
+    chosen start has IK error < init_ik_tolerance, lies in the shell above the object and aims
+    at it; one draw without its half-turn twin misses > 5 % (17 % measured on 1024 resets)."""
+    from envs_mjx.skills.pick import _look_at
+
+    cfg = pick_env.config
+    keys = jax.random.split(jax.random.PRNGKey(7), 256)
+
+    def one(k):
+        kx, ky, ks = jax.random.split(k, 3)
+        obj = jnp.array([jax.random.uniform(kx, (), minval=cfg.object_x[0], maxval=cfg.object_x[1]),
+                         jax.random.uniform(ky, (), minval=cfg.object_y[0], maxval=cfg.object_y[1]),
+                         pick_env._rest_height + 0.001])  # fmt: skip
+        top = obj + jnp.array([0.0, 0.0, pick_env._top_height])
+        sk = jax.random.split(ks, 4)
+        pos, rot = pick_env._reachable_start(sk, obj, top)
+        err = pick_env.kin.ik(pick_env.q_home, pos, rot)[1]
+        # The first draw alone (the sampler before the retry): same keys, first element.
+        az = jax.random.uniform(sk[0], (cfg.init_ik_tries,), minval=-jnp.pi, maxval=jnp.pi)[0]
+        el = jax.random.uniform(sk[1], (cfg.init_ik_tries,), minval=cfg.init_min_elevation,
+                                maxval=jnp.pi / 2)[0]  # fmt: skip
+        rad = cfg.init_radius + jax.random.uniform(sk[2], (cfg.init_ik_tries,), maxval=cfg.init_tolerance)[0]
+        roll = jax.random.uniform(sk[3], (cfg.init_ik_tries,), minval=-jnp.pi, maxval=jnp.pi)[0]
+        p0 = top + rad * jnp.array([jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az), jnp.sin(el)])
+        err0 = pick_env.kin.ik(pick_env.q_home, p0, _look_at(obj - p0, roll))[1]
+        return obj, top, pos, rot, err, err0
+
+    obj, top, pos, rot, err, err0 = map(np.asarray, jax.jit(jax.vmap(one))(keys))
+    assert np.all(err < cfg.init_ik_tolerance), np.sort(err)[-5:]
+    assert np.mean(err0 > cfg.init_ik_tolerance) > 0.05  # the retry is what reaches them
+    r = np.linalg.norm(pos - top, axis=-1)
+    assert np.all((r >= cfg.init_radius - 1e-5) & (r <= cfg.init_radius + cfg.init_tolerance + 1e-5))
+    assert np.all(pos[:, 2] > top[:, 2])
+    to_obj = (obj - pos) / np.linalg.norm(obj - pos, axis=-1, keepdims=True)
+    np.testing.assert_allclose(np.sum(rot[:, :, 2] * to_obj, -1), 1.0, atol=1e-5)
 
 
 def test_pick_scene_builds_with_either_franka_source():

@@ -208,10 +208,11 @@ class GraspHandleConfig(ArticulatedSkillConfig):
         0.9, doc="initial joint position ~ U(0, this) x range", low=0.0, high=1.0
     )
     init_ik_tries: int = field(
-        4,
+        16,
         doc="start poses drawn per reset (each with its half-turn twin); the first the arm "
-        "reaches (IK error < init_ik_tolerance) is used, else the nearest",
-        low=1,
+        "reaches (IK error < init_ik_tolerance) is used, else the nearest; 0 = one draw, used "
+        "whether reached or not (the sampler unconditioned)",
+        low=0,
     )
     init_ik_tolerance: float = field(
         0.01, doc="IK error (m + rad) below which a start pose counts as reached", low=0.0
@@ -738,12 +739,13 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         Draws `init_ik_tries` start poses of the sampler and, for each, its half-turn twin
         about the approach axis (roll + pi: the same gripper and key-points, so the roll stays
         uniform) and keeps the first whose IK error is below `init_ik_tolerance` (draw order,
-        the drawn roll before its twin); where none is, the one with the lowest error. Without
-        this, 31 of 128 door starts missed the sampled pose (IK error > 0.01, the arm at a
-        joint limit), and 14 of them left even a scripted expert > 5 cm from every pre-grasp
-        after 120 steps (`benchmarks/grasp_handle_expert.py`, 2026-12-23)."""
+        the drawn roll before its twin); where none is, the one with the lowest error; 0 tries:
+        the first draw as drawn. Without this, 31 of 128 door starts missed the sampled pose
+        (IK error > 0.01, the arm at a joint limit), and 14 of them left even a scripted expert
+        > 5 cm from every pre-grasp after 120 steps (`benchmarks/grasp_handle_expert.py`,
+        2026-12-23; `benchmarks/start_reach.py` counts the misses)."""
         cfg = self.config
-        n = cfg.init_ik_tries
+        n = max(cfg.init_ik_tries, 1)
         offsets, aims, noises = jax.vmap(lambda kk: start_offset(cfg, centre, kps, kk))(
             jax.random.split(k_offset, n)
         )
@@ -752,6 +754,9 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         rep = lambda x: jnp.repeat(x, 2, axis=0)
         offsets, aims = rep(offsets), rep(jnp.broadcast_to(aims, offsets.shape))
         noises = None if noises is None else rep(noises)
+        pick = lambda x, i: None if x is None else x[i]
+        if cfg.init_ik_tries == 0:  # the sampler alone, reached or not
+            return offsets[0], aims[0], pick(noises, 0), rolls[0]
         _, (hp, hr) = self._placed(root_pos, root_quat, q0, hid)
 
         def err(offset_h, roll, aim_h, noise):
@@ -764,8 +769,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
             errs = jax.vmap(err)(offsets, rolls, aims, noises)
         ok = errs < cfg.init_ik_tolerance
         i = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(errs))
-        pick = lambda x: None if x is None else x[i]
-        return offsets[i], aims[i], pick(noises), rolls[i]
+        return offsets[i], aims[i], pick(noises, i), rolls[i]
 
     def _start_target(self, hp, hr, hid, offset_h, roll, aim_h=None, rot_noise=None):
         """World TCP pose (pos [3], rot [3, 3]) of a start given the handle pose (hp, hr):

@@ -104,6 +104,16 @@ class PickConfig:
     init_radius: float = field(0.08, doc="start half-sphere radius around the object (m)", low=0.0)
     init_tolerance: float = field(0.05, doc="extra radial tolerance of the start pose (m)", low=0.0)
     init_min_elevation: float = field(0.6, doc="lowest start elevation above the horizon (rad)", low=0.0, high=1.5708)
+    init_ik_tries: int = field(
+        4,
+        doc="start poses drawn per reset (each with its half-turn twin); the first the arm "
+        "reaches (IK error < init_ik_tolerance) is used, else the nearest; 0 = one draw, used "
+        "whether reached or not (the sampler unconditioned)",
+        low=0,
+    )
+    init_ik_tolerance: float = field(
+        0.01, doc="IK error (m + rad) below which a start pose counts as reached", low=0.0
+    )
     num_clutter: int = field(5, doc="clutter capsules per world", low=0)
     clutter_max_dist: float = field(0.40, doc="clutter lies within this distance of the object (m)", low=0.0)
     clutter_radius: float = field(0.02, doc="clutter capsule radius (m)", low=0.005)
@@ -376,15 +386,10 @@ class PickEnv(Env):
         obj_pos = jnp.array([ox, oy, self._row(self._rest_height, oid) + 0.001])
         obj_quat = _yaw_quat(yaw)
 
-        # Start TCP pose: half-sphere above the object's top, pointing at its centre.
+        # Start TCP pose: half-sphere above the object's top, pointing at its centre, that the
+        # arm reaches (`_reachable_start`).
         top = obj_pos + jnp.array([0.0, 0.0, self._row(self._top_height, oid)])
-        az = jax.random.uniform(keys[4], (), minval=-jnp.pi, maxval=jnp.pi)
-        el = jax.random.uniform(keys[5], (), minval=cfg.init_min_elevation, maxval=jnp.pi / 2)
-        rad = cfg.init_radius + jax.random.uniform(keys[6], (), maxval=cfg.init_tolerance)
-        offset = rad * jnp.array([jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az), jnp.sin(el)])
-        tcp_pos = top + offset
-        roll = jax.random.uniform(keys[7], (), minval=-jnp.pi, maxval=jnp.pi)
-        tcp_rot = _look_at(obj_pos - tcp_pos, roll)
+        tcp_pos, tcp_rot = self._reachable_start(keys[4:8], obj_pos, top)
 
         # Clutter: lying capsules around the object, outside its footprint.
         n_c = cfg.num_clutter
@@ -407,6 +412,33 @@ class PickEnv(Env):
         obstacle_xy = obj_pos[:2] + (od + self._row(self._obj_radius, oid))[:, None] * jnp.stack([jnp.cos(oa), jnp.sin(oa)], -1)
         return self.compose(keys[0], obj_pos, obj_quat, tcp_pos, tcp_rot, clutter_xy, cyaw,
                             obstacle_xy, oa + jnp.pi / 2, present, object_id=oid)
+
+    def _reachable_start(self, keys, obj_pos, top):
+        """Start TCP (pos [3], rot [3, 3]) in the half-sphere shell above `top`, aimed at
+        `obj_pos`, that the arm reaches: `init_ik_tries` draws, each with its half-turn twin
+        about the approach axis (roll + pi: the same gripper, so the roll stays uniform); the
+        first whose IK error is below `init_ik_tolerance` (draw order, the drawn roll before its
+        twin), else the one with the lowest error; 0 tries: the first draw as drawn. With one
+        draw and no twin, 170 of 1024 box starts missed their pose (IK error > 0.01; 133 > 0.05, the arm stopped at a joint
+        limit), 2026-12-23."""
+        cfg = self.config
+        n = max(cfg.init_ik_tries, 1)
+        az = jax.random.uniform(keys[0], (n,), minval=-jnp.pi, maxval=jnp.pi)
+        el = jax.random.uniform(keys[1], (n,), minval=cfg.init_min_elevation, maxval=jnp.pi / 2)
+        rad = cfg.init_radius + jax.random.uniform(keys[2], (n,), maxval=cfg.init_tolerance)
+        offset = rad[:, None] * jnp.stack(
+            [jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az), jnp.sin(el)], axis=-1
+        )
+        pos = jnp.repeat(top + offset, 2, axis=0)  # [2n], twins adjacent
+        roll = jax.random.uniform(keys[3], (n,), minval=-jnp.pi, maxval=jnp.pi)
+        roll = jnp.stack([roll, roll + jnp.pi], axis=1).reshape(-1)
+        rot = jax.vmap(lambda p, r: _look_at(obj_pos - p, r))(pos, roll)
+        if cfg.init_ik_tries == 0:  # the sampler alone, reached or not
+            return pos[0], rot[0]
+        errs = jax.vmap(lambda p, r: self.kin.ik(self.q_home, p, r)[1])(pos, rot)
+        ok = errs < cfg.init_ik_tolerance
+        i = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(errs))
+        return pos[i], rot[i]
 
     def compose(self, rng, obj_pos, obj_quat, tcp_pos, tcp_rot, clutter_xy, clutter_yaw,
                 obstacle_xy, obstacle_yaw, obstacle_present, object_id=None) -> State:

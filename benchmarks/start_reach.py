@@ -1,0 +1,68 @@
+"""How often does a skill's reset start the arm off its sampled start pose? Runs `reset` of a
+skill in many worlds and counts starts whose IK error (m + rad, `info['ik_error']`) exceeds a
+tolerance, once per `init_ik_tries` value: 0 = the start sampler alone (one draw, used whether
+the arm reaches it or not), N = up to N draws, each with its half-turn twin, the first reached
+(`PickEnv._reachable_start`, `GraspHandleEnv._reachable_start`).
+
+Usage: python benchmarks/start_reach.py [--skill pick|grasp_handle] [--worlds 1024]
+  [--tries 0,4] [--set FIELD=VALUE ...] [--json OUT]   (CPU: MuJoCo Warp on its LLVM device)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import numpy as np
+
+import envs_mjx
+from genjax.atomic import write_json
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--skill", default="pick", choices=("pick", "grasp_handle"))
+    ap.add_argument("--worlds", type=int, default=1024)
+    ap.add_argument("--tries", default="0,4", help="init_ik_tries values, comma-separated")
+    ap.add_argument("--impl", default="warp", choices=("warp", "jax"))
+    ap.add_argument("--tolerance", type=float, default=0.01, help="IK error counted as a miss")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        help="env config override, e.g. object_family=cylinder or asset.kind=drawer",
+    )
+    ap.add_argument("--json", default="")
+    a = ap.parse_args()
+    sets = {}
+    for kv in a.set:
+        if "=" not in kv:
+            raise SystemExit(f"error: --set: expected FIELD=VALUE, got {kv!r}")
+        k, v = kv.split("=", 1)
+        sets[k] = v
+    out = {"skill": a.skill, "worlds": a.worlds, "impl": a.impl, "tolerance": a.tolerance,
+           "overrides": sets, "backend": jax.default_backend(), "rows": []}
+    for tries in [int(t) for t in a.tries.split(",")]:
+        kw = dict(sets, impl=a.impl, init_ik_tries=tries)
+        if a.impl == "warp":
+            kw["naconmax"] = 48 * a.worlds
+        env = envs_mjx.make(a.skill, **kw)
+        t0 = time.time()
+        s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), a.worlds))
+        err = np.asarray(s.info["ik_error"])
+        row = {
+            "init_ik_tries": tries,
+            "missed": int((err > a.tolerance).sum()),
+            "missed_over_0.05": int((err > 0.05).sum()),
+            "ik_error_quantiles_50_90_99_100": np.round(np.percentile(err, [50, 90, 99, 100]), 4).tolist(),
+            "wall_s": round(time.time() - t0, 1),
+        }
+        out["rows"].append(row)
+        print(json.dumps(row), flush=True)
+        if a.json:
+            write_json(a.json, out)  # partial results survive an interruption
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

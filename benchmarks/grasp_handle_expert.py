@@ -8,7 +8,8 @@ was trained in (its `env_config`; `--impl` still picks the backend), and `--env-
 any policy in that env. The JSON splits success by the final key-point distance to the nearest
 pre-grasp: failures far from every pre-grasp are the policy's, failures on one are the grasp's;
 `per_world` lists each world's start facts (distance, bearing, handle height and reach, start
-IK error, door/drawer opening as a fraction of its range, joint-limit margins) and `far_vs_near` their quartiles in the two groups.
+IK error, door/drawer opening as a fraction of its range, joint-limit margins) and
+`far_vs_near` their quartiles in the two groups.
 
 Usage: python benchmarks/grasp_handle_expert.py [--impl warp|jax] [--worlds N] [--json OUT]
 (CPU: warp compiles this env in ~30 s, jax in minutes.)

@@ -419,8 +419,8 @@ class PickEnv(Env):
         about the approach axis (roll + pi: the same gripper, so the roll stays uniform); the
         first whose IK error is below `init_ik_tolerance` (draw order, the drawn roll before its
         twin), else the one with the lowest error; 0 tries: the first draw as drawn. With one
-        draw and no twin, 170 of 1024 box starts missed their pose (IK error > 0.01; 133 > 0.05, the arm stopped at a joint
-        limit), 2026-12-23."""
+        draw and no twin, 170 of 1024 box starts missed their pose (IK error > 0.01; 133 >
+        0.05, the arm stopped at a joint limit; `benchmarks/start_reach.py`, 2026-12-23)."""
         cfg = self.config
         n = max(cfg.init_ik_tries, 1)
         az = jax.random.uniform(keys[0], (n,), minval=-jnp.pi, maxval=jnp.pi)

@@ -62,7 +62,15 @@ from envs_mjx.robots.panda.controller import (
 from envs_mjx.robots.panda.kinematics import PandaKinematics, mat_to_quat
 from envs_mjx.robots.panda.model import FINGER_MAX
 from envs_mjx.skills import _tabletop as tt
-from envs_mjx.skills.pick import _home_q, _look_at, _pad_grasps, multi_scale
+from envs_mjx.skills.pick import (
+    _home_q,
+    _look_at,
+    _pad_grasps,
+    first_reached,
+    init_ik_tolerance_field,
+    init_ik_tries_field,
+    multi_scale,
+)
 
 REWARD_TERMS = ("grasp_keypoint", "gripper_direction", "ee_height_change", "joint_change")
 
@@ -207,16 +215,8 @@ class GraspHandleConfig(ArticulatedSkillConfig):
     init_joint_ratio: float = field(
         0.9, doc="initial joint position ~ U(0, this) x range", low=0.0, high=1.0
     )
-    init_ik_tries: int = field(
-        16,
-        doc="start poses drawn per reset (each with its half-turn twin); the first the arm "
-        "reaches (IK error < init_ik_tolerance) is used, else the nearest; 0 = one draw, used "
-        "whether reached or not (the sampler unconditioned)",
-        low=0,
-    )
-    init_ik_tolerance: float = field(
-        0.01, doc="IK error (m + rad) below which a start pose counts as reached", low=0.0
-    )
+    init_ik_tries: int = init_ik_tries_field(16)
+    init_ik_tolerance: float = init_ik_tolerance_field()
     pull_steps: int = field(40, doc="scripted pulling steps after closing", low=1)
     pull_distance: float = field(
         0.03, doc="scripted pull along the handle's outward axis (m)", low=0.0
@@ -767,8 +767,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
             errs = jax.vmap(lambda o, r, a_: err(o, r, a_, None))(offsets, rolls, aims)
         else:
             errs = jax.vmap(err)(offsets, rolls, aims, noises)
-        ok = errs < cfg.init_ik_tolerance
-        i = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(errs))
+        i = first_reached(errs, cfg.init_ik_tolerance)
         return offsets[i], aims[i], pick(noises, i), rolls[i]
 
     def _start_target(self, hp, hr, hid, offset_h, roll, aim_h=None, rot_noise=None):

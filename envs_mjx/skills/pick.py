@@ -59,6 +59,28 @@ _GRIPPER_KEYPOINTS = np.array(
 )
 
 
+def init_ik_tries_field(default: int):
+    """Config field: start poses drawn per reset until the arm reaches one (`first_reached`)."""
+    return field(
+        default,
+        doc="start poses drawn per reset (each with its half-turn twin); the first the arm "
+        "reaches (IK error < init_ik_tolerance) is used, else the nearest; 0 = one draw, used "
+        "whether reached or not (the sampler unconditioned)",
+        low=0,
+    )
+
+
+def init_ik_tolerance_field():
+    return field(0.01, doc="IK error (m + rad) below which a start pose counts as reached", low=0.0)
+
+
+def first_reached(errs: jax.Array, tolerance: float) -> jax.Array:
+    """Index of the first candidate start whose IK error is below `tolerance`, else of the
+    lowest error (int32 [])."""
+    ok = errs < tolerance
+    return jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(errs))
+
+
 @dataclasses.dataclass(frozen=True)
 class PickConfig:
     """Configuration of the pick skill (units: m, rad, s)."""
@@ -104,16 +126,8 @@ class PickConfig:
     init_radius: float = field(0.08, doc="start half-sphere radius around the object (m)", low=0.0)
     init_tolerance: float = field(0.05, doc="extra radial tolerance of the start pose (m)", low=0.0)
     init_min_elevation: float = field(0.6, doc="lowest start elevation above the horizon (rad)", low=0.0, high=1.5708)
-    init_ik_tries: int = field(
-        4,
-        doc="start poses drawn per reset (each with its half-turn twin); the first the arm "
-        "reaches (IK error < init_ik_tolerance) is used, else the nearest; 0 = one draw, used "
-        "whether reached or not (the sampler unconditioned)",
-        low=0,
-    )
-    init_ik_tolerance: float = field(
-        0.01, doc="IK error (m + rad) below which a start pose counts as reached", low=0.0
-    )
+    init_ik_tries: int = init_ik_tries_field(4)
+    init_ik_tolerance: float = init_ik_tolerance_field()
     num_clutter: int = field(5, doc="clutter capsules per world", low=0)
     clutter_max_dist: float = field(0.40, doc="clutter lies within this distance of the object (m)", low=0.0)
     clutter_radius: float = field(0.02, doc="clutter capsule radius (m)", low=0.005)
@@ -436,8 +450,7 @@ class PickEnv(Env):
         if cfg.init_ik_tries == 0:  # the sampler alone, reached or not
             return pos[0], rot[0]
         errs = jax.vmap(lambda p, r: self.kin.ik(self.q_home, p, r)[1])(pos, rot)
-        ok = errs < cfg.init_ik_tolerance
-        i = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(errs))
+        i = first_reached(errs, cfg.init_ik_tolerance)
         return pos[i], rot[i]
 
     def compose(self, rng, obj_pos, obj_quat, tcp_pos, tcp_rot, clutter_xy, clutter_yaw,

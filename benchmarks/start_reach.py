@@ -2,7 +2,8 @@
 skill in many worlds and counts starts whose IK error (m + rad, `info['ik_error']`) exceeds a
 tolerance, once per `init_ik_tries` value: 0 = the start sampler alone (one draw, used whether
 the arm reaches it or not), N = up to N draws, each with its half-turn twin, the first reached
-(`PickEnv._reachable_start`, `GraspHandleEnv._reachable_start`).
+(`PickEnv._reachable_start`, `GraspHandleEnv._reachable_start`); each row also times one
+batched reset against one batched env step in the same process (what the retry costs).
 
 Usage: python benchmarks/start_reach.py [--skill pick|grasp_handle] [--worlds 1024]
   [--tries 0,4] [--set FIELD=VALUE ...] [--json OUT]   (CPU: MuJoCo Warp on its LLVM device)
@@ -15,10 +16,22 @@ import json
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
+from envs_mjx.core.wrappers import wrap_for_training
 from genjax.atomic import write_json
+
+
+def _best_of(fn, args: tuple, n: int) -> float:
+    """Best wall time (s) of n calls of a compiled fn(*args)."""
+    best = float("inf")
+    for _ in range(n):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return best
 
 
 def main() -> int:
@@ -48,13 +61,27 @@ def main() -> int:
             kw["naconmax"] = 48 * a.worlds
         env = envs_mjx.make(a.skill, **kw)
         t0 = time.time()
-        s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), a.worlds))
+        keys = jax.random.split(jax.random.PRNGKey(0), a.worlds)
+        benv = wrap_for_training(
+            env, env.episode_length, 1, env.randomization_fn(), num_worlds=a.worlds
+        )  # MuJoCo Warp steps only batched worlds (VmapWrapper)
+        reset, step = jax.jit(benv.reset), jax.jit(benv.step)
+        s = reset(keys)
         err = np.asarray(s.info["ik_error"])
+        act = jnp.zeros((a.worlds, env.action_size))
+        jax.block_until_ready(step(s, act))  # compile
+        # Steady state, in this process: one batched reset against one batched env step (an
+        # episode is episode_length steps per reset).
+        reset_s = _best_of(reset, (jax.random.split(jax.random.PRNGKey(1), a.worlds),), 3)
+        step_s = _best_of(step, (s, act), 3)
         row = {
             "init_ik_tries": tries,
             "missed": int((err > a.tolerance).sum()),
             "missed_over_0.05": int((err > 0.05).sum()),
             "ik_error_quantiles_50_90_99_100": np.round(np.percentile(err, [50, 90, 99, 100]), 4).tolist(),
+            "reset_ms": round(1e3 * reset_s, 2),
+            "step_ms": round(1e3 * step_s, 2),
+            "reset_over_episode_steps": round(reset_s / (step_s * env.episode_length), 4),
             "wall_s": round(time.time() - t0, 1),
         }
         out["rows"].append(row)

@@ -134,10 +134,13 @@ def test_grasp_check_reaches_the_half_turn_twin(pick_env):
 def test_reset_start_poses_are_reached(pick_env):
     """reset's start sampler keeps a pose the arm reaches: over 256 object placements every
     chosen start has IK error < init_ik_tolerance, lies in the shell above the object and aims
-    at it; one draw without its half-turn twin misses > 5 % (17 % measured on 1024 resets)."""
-    from envs_mjx.skills.pick import _look_at
+    at it; the sampler alone (`init_ik_tries=0`) misses > 5 % (17 % measured on 1024 resets)."""
+    import copy
+    import dataclasses
 
     cfg = pick_env.config
+    plain = copy.copy(pick_env)  # the same env with the retry off: _reachable_start reads config
+    plain.config = dataclasses.replace(cfg, init_ik_tries=0)
     keys = jax.random.split(jax.random.PRNGKey(7), 256)
 
     def one(k):
@@ -149,14 +152,7 @@ def test_reset_start_poses_are_reached(pick_env):
         sk = jax.random.split(ks, 4)
         pos, rot = pick_env._reachable_start(sk, obj, top)
         err = pick_env.kin.ik(pick_env.q_home, pos, rot)[1]
-        # The first draw alone (the sampler before the retry): same keys, first element.
-        az = jax.random.uniform(sk[0], (cfg.init_ik_tries,), minval=-jnp.pi, maxval=jnp.pi)[0]
-        el = jax.random.uniform(sk[1], (cfg.init_ik_tries,), minval=cfg.init_min_elevation,
-                                maxval=jnp.pi / 2)[0]  # fmt: skip
-        rad = cfg.init_radius + jax.random.uniform(sk[2], (cfg.init_ik_tries,), maxval=cfg.init_tolerance)[0]
-        roll = jax.random.uniform(sk[3], (cfg.init_ik_tries,), minval=-jnp.pi, maxval=jnp.pi)[0]
-        p0 = top + rad * jnp.array([jnp.cos(el) * jnp.cos(az), jnp.cos(el) * jnp.sin(az), jnp.sin(el)])
-        err0 = pick_env.kin.ik(pick_env.q_home, p0, _look_at(obj - p0, roll))[1]
+        err0 = pick_env.kin.ik(pick_env.q_home, *plain._reachable_start(sk, obj, top))[1]
         return obj, top, pos, rot, err, err0
 
     obj, top, pos, rot, err, err0 = map(np.asarray, jax.jit(jax.vmap(one))(keys))

@@ -221,7 +221,8 @@ def test_grasp_handle_reset_aims_at_the_handle(grasp_env):
     s = jax.jit(jax.vmap(grasp_env.reset))(jax.random.split(jax.random.PRNGKey(3), 16))
     err = np.asarray(s.info["ik_error"])
     # reset keeps a start pose the arm reaches (up to init_ik_tries draws and their half-turn
-    # twins): without the retry 1 in 6 door starts ended at a joint limit, IK error ~0.3.
+    # twins): without the retry 359 of 1024 door starts missed their pose at a joint limit
+    # (benchmarks/start_reach.py; this test fails on the old reset, IK error 0.39 in world 0).
     assert np.all(err < cfg.init_ik_tolerance), err
     ok = err < 0.005  # starts the IK reached exactly
     for w in np.flatnonzero(ok):

@@ -63,6 +63,7 @@ from envs_mjx.robots.panda.kinematics import PandaKinematics, mat_to_quat
 from envs_mjx.robots.panda.model import FINGER_MAX
 from envs_mjx.skills import _tabletop as tt
 from envs_mjx.skills.pick import (
+    _SCREEN_IK_ITERS,
     _home_q,
     _look_at,
     _pad_grasps,
@@ -734,7 +735,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         return self.compose(k[0], root_pos, root_quat, q0, offset_h, roll, aim_h, noise, hid)
 
     def _reachable_start(self, k_offset, k_roll, root_pos, root_quat, q0, hid, centre, kps):
-        """(offset, aim, rotation noise, roll) of a start TCP pose the arm can reach.
+        """(offset, aim, rotation noise or None, roll) of a start TCP pose the arm can reach.
 
         Draws `init_ik_tries` start poses of the sampler and, for each, its half-turn twin
         about the approach axis (roll + pi: the same gripper and key-points, so the roll stays
@@ -751,24 +752,19 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         )
         rolls = jax.random.uniform(k_roll, (n,), minval=-jnp.pi, maxval=jnp.pi)
         rolls = jnp.stack([rolls, rolls + jnp.pi], axis=1).reshape(-1)  # [2n], twins adjacent
-        rep = lambda x: jnp.repeat(x, 2, axis=0)
-        offsets, aims = rep(offsets), rep(jnp.broadcast_to(aims, offsets.shape))
-        noises = None if noises is None else rep(noises)
-        pick = lambda x, i: None if x is None else x[i]
+        # [2n] candidates (noises is None for 'shell'; vmap broadcast its fixed aim point).
+        cand = jax.tree.map(lambda x: jnp.repeat(x, 2, axis=0), (offsets, aims, noises))
+        cand = (*cand, rolls)
+        at = lambda i: jax.tree.map(lambda x: x[i], cand)
         if cfg.init_ik_tries == 0:  # the sampler alone, reached or not
-            return offsets[0], aims[0], pick(noises, 0), rolls[0]
+            return at(0)
         _, (hp, hr) = self._placed(root_pos, root_quat, q0, hid)
 
-        def err(offset_h, roll, aim_h, noise):
+        def err(offset_h, aim_h, noise, roll):
             pos, rot = self._start_target(hp, hr, hid, offset_h, roll, aim_h, noise)
-            return self.kin.ik(self.q_home, pos, rot)[1]
+            return self.kin.ik(self.q_home, pos, rot, iters=_SCREEN_IK_ITERS)[1]
 
-        if noises is None:
-            errs = jax.vmap(lambda o, r, a_: err(o, r, a_, None))(offsets, rolls, aims)
-        else:
-            errs = jax.vmap(err)(offsets, rolls, aims, noises)
-        i = first_reached(errs, cfg.init_ik_tolerance)
-        return offsets[i], aims[i], pick(noises, i), rolls[i]
+        return at(first_reached(jax.vmap(err)(*cand), cfg.init_ik_tolerance))
 
     def _start_target(self, hp, hr, hid, offset_h, roll, aim_h=None, rot_noise=None):
         """World TCP pose (pos [3], rot [3, 3]) of a start given the handle pose (hp, hr):

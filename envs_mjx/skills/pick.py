@@ -74,6 +74,12 @@ def init_ik_tolerance_field():
     return field(0.01, doc="IK error (m + rad) below which a start pose counts as reached", low=0.0)
 
 
+#: IK iterations that screen a candidate start (compose then solves the chosen one with the
+#: full 60). grasp_handle door, 256 worlds, 16 tries on CPU: reset 567 ms with 20 vs 1353 ms
+#: with 60, 0 misses either way (benchmarks/start_reach.py, 2026-12-23).
+_SCREEN_IK_ITERS = 20
+
+
 def first_reached(errs: jax.Array, tolerance: float) -> jax.Array:
     """Index of the first candidate start whose IK error is below `tolerance`, else of the
     lowest error (int32 [])."""
@@ -449,7 +455,7 @@ class PickEnv(Env):
         rot = jax.vmap(lambda p, r: _look_at(obj_pos - p, r))(pos, roll)
         if cfg.init_ik_tries == 0:  # the sampler alone, reached or not
             return pos[0], rot[0]
-        errs = jax.vmap(lambda p, r: self.kin.ik(self.q_home, p, r)[1])(pos, rot)
+        errs = jax.vmap(lambda p, r: self.kin.ik(self.q_home, p, r, iters=_SCREEN_IK_ITERS)[1])(pos, rot)
         i = first_reached(errs, cfg.init_ik_tolerance)
         return pos[i], rot[i]
 

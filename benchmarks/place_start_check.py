@@ -2,7 +2,8 @@
 
 Builds the `place` env for one object (its grasped start states come from scripted picks),
 resets a batch and reports, per start state, the angle between the held object's down axis
-and the nearest rest pose's (place's success test needs < `rest_angle_tol`, 0.2 rad, once the
+and the nearest of the success test's down axes (stable faces and a round side's roll,
+`rest_poses.object_stable_faces`; it needs < `rest_angle_tol`, 0.2 rad, once the
 object is set down without turning it over), with the object's rest-pose set. A grasp that
 swings the object in the hand (a cylinder lying on its side, pinched off its centre, hangs
 end-down) needs a rest pose of that orientation, or success is out of reach.
@@ -44,7 +45,7 @@ def main() -> None:
     s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), a.states))
     _, quat = jax.vmap(env._object_pose)(s.data.qpos)
     down = jax.vmap(lambda q: quat_to_mat(q).T @ jnp.array([0.0, 0.0, -1.0]))(quat)
-    rest_down = np.asarray(env._rest_down).reshape(-1, 3)
+    rest_down = np.asarray(env._stable_down).reshape(-1, 3)  # the success test's down axes
     ang = np.degrees(np.arccos(np.clip(np.asarray(down) @ rest_down.T, -1, 1))).min(1)
     tol = np.degrees(env.config.rest_angle_tol)
     res = {
@@ -52,6 +53,7 @@ def main() -> None:
         "impl": a.impl,
         "rest_max_stable": env.config.rest_max_stable,
         "rest_poses": len(rp),
+        "success_down_axes": len(rest_down),
         "rest_heights_m": sorted({round(float(h), 4) for h in rp.height}),
         "start_angle_to_nearest_rest_deg": np.round(ang, 1).tolist(),
         "within_tolerance": float(np.mean(ang < tol)),

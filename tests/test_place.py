@@ -82,6 +82,65 @@ def test_rest_faces_keep_a_faceted_cylinder_standing_pose():
     assert len(rest_poses.diverse_faces(bn, 10)) == 6
 
 
+def test_stable_faces_cover_a_capsule_roll():
+    # A faceted capsule lying down rests on any of its 12 side facets (30 deg apart): the
+    # reward's diverse set keeps 6, the success test's set all 12, each checked at rest, plus
+    # points on the arcs between equally low neighbours (the round side rests at any roll),
+    # no two more than 0.2 rad apart; the rounded ends are no rest.
+    cap = objects.make_object("capsule", 6, cfg=objects.ObjectConfig(size_range=(0.07, 0.07)))
+    hulls = multi.slot_hulls(cap, 1, 64)
+    axis = np.argmax(np.asarray(cap.extents))
+
+    def roll(down):
+        assert np.all(np.abs(down[:, axis]) < 1e-3)  # all lying: normals across the axis
+        return np.sort(np.degrees(np.arctan2(*np.delete(down, axis, 1).T[::-1])))
+
+    facets, h = rest_poses.object_stable_faces(cap, hulls, roll_max_angle=0.0, seconds=0.5)
+    assert len(facets) == 12 and np.allclose(h, h[0], atol=1e-4)
+    np.testing.assert_allclose(np.diff(roll(facets)), 30.0, atol=0.5)
+    assert len(rest_poses.candidate_rest_poses(hulls, max_stable=6, num_yaw=1)) == 6
+    down, h2 = rest_poses.object_stable_faces(cap, hulls, roll_step=0.2, seconds=0.5)
+    r = roll(down)
+    gaps = np.diff(np.concatenate([r, r[:1] + 360.0]))
+    assert len(down) > 12 and gaps.max() <= np.degrees(0.2) + 1e-3
+    assert np.all(h2 >= h[0] - 1e-6) and np.all(h2 - h[0] < 1e-3)  # edges sit < 1 mm higher
+
+
+def test_success_accepts_every_stable_face_whatever_the_reward_set(place_env, rollout):
+    """The success test takes the object's stable faces, not the reward's rest-pose set:
+    with the reward set cut to one face, the box set down on each of its 6 faces at the
+    target is still placed (the earlier test matched the reward set, so 5 of 6 failed)."""
+    import copy
+
+    from envs_mjx.assets._geometry import mat_to_quat, rotation_between
+
+    s0, _ = rollout
+    data, info = _world(s0.data), _world(s0.info)
+    env = copy.copy(place_env)
+    one = np.asarray(place_env.rest_poses[0].stable_id) == place_env.rest_poses[0].stable_id[0]
+    env._rest_quat, env._rest_z, env._rest_down = (
+        place_env._rest_quat[one],
+        place_env._rest_z[one],
+        place_env._rest_down[one],
+    )
+    down, heights = place_env.stable_faces[0]
+    assert len(down) == 6
+    a = place_env._obj_qadr
+    tp = info["target_pos"]
+    for n, h in zip(down, heights, strict=True):
+        q = mat_to_quat(rotation_between(n, np.array([0.0, 0.0, -1.0])))
+        d = data.replace(
+            qpos=data.qpos.at[a : a + 3]
+            .set(jnp.array([tp[0], tp[1], h]))
+            .at[a + 3 : a + 7]
+            .set(jnp.asarray(q, jnp.float32)),
+            qvel=jnp.zeros_like(data.qvel),
+        )
+        assert bool(env.placed(d, info)[0])
+        lifted = d.replace(qpos=d.qpos.at[a + 2].add(0.03))
+        assert not bool(env.placed(lifted, info)[0])
+
+
 def test_place_shapes_and_finiteness(place_env, rollout):
     s0, s1 = rollout
     n = place_env.observation_size

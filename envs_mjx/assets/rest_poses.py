@@ -27,6 +27,7 @@ __all__ = [
     "candidate_rest_poses",
     "check_rest_poses",
     "object_rest_poses",
+    "object_stable_faces",
     "stable_faces",
 ]
 
@@ -114,18 +115,13 @@ def diverse_faces(normals: np.ndarray, k: int) -> np.ndarray:
     return np.array(taken)
 
 
-def candidate_rest_poses(
-    hulls: Sequence[np.ndarray], max_stable: int = 4, num_yaw: int = 8
-) -> RestPoses:
-    """Up to `max_stable` stable faces (`stable_faces`, picked by `diverse_faces`) of the
-    hull of `hulls` (vertex arrays, object frame, origin = COM) x `num_yaw` yaw turns
-    (k * 2 pi / num_yaw): the object orientations putting each face on the table."""
+def _face_poses(pts: np.ndarray, normals: np.ndarray, num_yaw: int) -> RestPoses:
+    """The object orientations putting each face of `normals` [S, 3] on the table, each
+    turned by `num_yaw` yaw angles (k * 2 pi / num_yaw)."""
     from envs_mjx.assets._geometry import rotation_between
 
-    pts = np.concatenate([np.asarray(h, float) for h in hulls])
-    normals, _ = stable_faces(pts)
     quats, heights, sid, yaws = [], [], [], []
-    for j, n in enumerate(normals[diverse_faces(normals, max_stable)]):
+    for j, n in enumerate(normals):
         r0 = rotation_between(n, np.array([0.0, 0.0, -1.0]))
         for k in range(num_yaw):
             a = 2 * np.pi * k / num_yaw
@@ -137,6 +133,17 @@ def candidate_rest_poses(
     return RestPoses(
         np.array(quats).reshape(-1, 4), np.array(heights), np.array(sid, int), np.array(yaws)
     )
+
+
+def candidate_rest_poses(
+    hulls: Sequence[np.ndarray], max_stable: int = 4, num_yaw: int = 8
+) -> RestPoses:
+    """Up to `max_stable` stable faces (`stable_faces`, picked by `diverse_faces`) of the
+    hull of `hulls` (vertex arrays, object frame, origin = COM) x `num_yaw` yaw turns
+    (k * 2 pi / num_yaw): the object orientations putting each face on the table."""
+    pts = np.concatenate([np.asarray(h, float) for h in hulls])
+    normals, _ = stable_faces(pts)
+    return _face_poses(pts, normals[diverse_faces(normals, max_stable)], num_yaw)
 
 
 def _drop_model(asset, hulls, timestep: float) -> mujoco.MjModel:
@@ -194,3 +201,60 @@ def object_rest_poses(
         np.zeros(1, int),
         np.zeros(1),
     )
+
+
+def object_stable_faces(
+    asset,
+    hulls: Sequence[np.ndarray],
+    roll_step: float = 0.2,
+    roll_max_angle: float = np.radians(40.0),
+    roll_height_tol: float = 1e-3,
+    **check_kw,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The down axes (object frame) on which the object lies at rest, for place's success
+    test: (down axes [S, 3], COM heights [S] m).
+
+    Every stable face of the hull of `hulls` that holds the object at rest
+    (`check_rest_poses`, one yaw each: the yaw moves neither the down axis nor the height),
+    its outward normal being the down axis, not only the reward's `diverse_faces`: a faceted
+    capsule has 12 equally low side facets 30 deg apart, the 6 diverse ones cover half its
+    roll, and a capsule set down rolls onto any of the 12. Plus, between two kept faces of
+    equal COM height (within `roll_height_tol`) that are neighbours at most `roll_max_angle`
+    apart (the facets of one curved side: a lying cylinder's or capsule's roll, a sphere's;
+    never a box's 90 deg faces), points on the arc joining their normals at most `roll_step`
+    rad apart, with the hull's support height there: the real round side rests at any roll,
+    where the faceted hull's edges between facets do not, and a capsule set down gently
+    stays within a few degrees of an edge (the scripted place expert's failures lay
+    12.6-14.9 deg from a facet, 15 deg being the edge). A 12-facet capsule gets 36 axes, a
+    16-sided cylinder 34, a box 6, the 72-facet sphere 672 (multi-object tables pad to the
+    largest: 16 B per axis and object). The asset's own rest pose (identity) is the
+    fallback."""
+    pts = np.concatenate([np.asarray(h, float) for h in hulls])
+    normals, _ = stable_faces(pts)
+    poses = _face_poses(pts, normals, 1)
+    ok = check_rest_poses(asset, hulls, poses, **check_kw) if len(poses) else np.zeros(0, bool)
+    if not ok.any():
+        return np.array([[0.0, 0.0, -1.0]]), np.array([-float(pts[:, 2].min())])
+    down = np.einsum("rji,j->ri", np.stack([quat_to_mat(q) for q in poses.quat[ok]]), [0, 0, -1.0])
+    height = poses.height[ok]
+    arcs = []
+    gap = np.arccos(np.clip(down @ down.T, -1.0, 1.0))
+    for i in range(len(down)):
+        for j in range(i + 1, len(down)):
+            ang = float(gap[i, j])
+            if abs(height[i] - height[j]) > roll_height_tol or not 0.0 < ang <= roll_max_angle:
+                continue
+            between = np.abs(gap[i] + gap[j] - ang) < 1e-6
+            between[[i, j]] = False
+            if between.any():  # not neighbours: a face on their arc splits it
+                continue
+            m = int(np.ceil(ang / roll_step))
+            for k in range(1, m):  # slerp interior points
+                t = k / m
+                d = (np.sin((1 - t) * ang) * down[i] + np.sin(t * ang) * down[j]) / np.sin(ang)
+                arcs.append(d / np.linalg.norm(d))
+    if arcs:
+        arcs = np.array(arcs)
+        down = np.concatenate([down, arcs])
+        height = np.concatenate([height, np.max(pts @ arcs.T, axis=0)])
+    return down, height

@@ -12,10 +12,11 @@ Thesis ch.6 + appendix (THESIS_NOTES.md):
     the approach axis (30 steps).
   * reward: exp(-15 d(object key-points, nearest rest-pose key-points at the target)) *
     exp(-3 d(gripper key-points, in-hand grasp key-points)) - 5 dir_change; +15 on
-    success; success = after the release the object lies within 4 cm (xy) of the target in
-    one of its rest poses (any yaw), i.e. it is on the table, at rest, and let go.
-Rest poses come from `envs_mjx.assets.rest_poses` (stable faces x 8 yaws, kept if they stay
-at rest in simulation). Works with the multi-object batch (`num_objects > 0`): every table
+    success; success = after the release the object lies within 4 cm (xy) of the target on
+    one of its stable faces (any yaw), i.e. it is on the table, at rest, and let go.
+Rest poses come from `envs_mjx.assets.rest_poses` (the reward's: up to `rest_max_stable`
+diverse stable faces x 8 yaws; the success test's: every stable face and a round side's
+whole roll; faces kept only if the object stays at rest on them in simulation). Works with the multi-object batch (`num_objects > 0`): every table
 (rest poses, key-points, grasps, start states) is indexed by the world's object id.
 Observation (float32 [obs_dim]): TCP pos (3), TCP quat (4), TCP linear+angular velocity (6),
 object pos (3), object quat (4), 16 object key-points (48), target object position (3),
@@ -93,15 +94,16 @@ class PlaceConfig(PickConfig):
         0.04, doc="success: object xy within this distance of the target (m)", low=0.0
     )
     rest_height_tol: float = field(
-        0.01, doc="success: COM height within this of a rest pose's (m)", low=0.0
+        0.01, doc="success: COM height within this of the stable face's (m)", low=0.0
     )
     rest_angle_tol: float = field(
-        0.2, doc="success: down axis within this angle of a rest pose's (rad)", low=0.0
+        0.2, doc="success: down axis within this angle of a stable face's normal (rad)", low=0.0
     )
     rest_max_stable: int = field(
         6,
-        doc="stable faces per object before the yaw turns (the most different ones, "
-        "envs_mjx.assets.rest_poses.diverse_faces)",
+        doc="stable faces per object before the yaw turns in the reward's rest-pose set "
+        "(the most different ones, envs_mjx.assets.rest_poses.diverse_faces; the success "
+        "test takes every stable face)",
         low=1,
     )
     rest_num_yaw: int = field(8, doc="yaw turns per stable face", low=1)
@@ -155,7 +157,7 @@ class PlaceEnv(PickEnv):
 
         cfg = self.config
         n = 1 if self.objects is None else len(self.objects)
-        poses = []
+        poses, faces = [], []
         for i in range(n):
             hulls, asset = self._hulls(i)
             poses.append(
@@ -167,7 +169,21 @@ class PlaceEnv(PickEnv):
                     seconds=cfg.rest_check_seconds,
                 )
             )
+            faces.append(
+                rest_poses.object_stable_faces(
+                    asset, hulls, roll_step=cfg.rest_angle_tol, seconds=cfg.rest_check_seconds
+                )
+            )
         self.rest_poses = poses
+        self.stable_faces = faces  # per object: (down axes [S, 3], COM heights [S]) at rest
+        s_max = max(len(h) for _, h in faces)
+        sidx = [np.arange(s_max) % len(h) for _, h in faces]  # pad by repeating faces
+        self._stable_down = jnp.asarray(
+            np.stack([d[j] for (d, _), j in zip(faces, sidx, strict=True)]), jnp.float32
+        )  # [N, S, 3] object frame
+        self._stable_z = jnp.asarray(
+            np.stack([h[j] for (_, h), j in zip(faces, sidx, strict=True)]), jnp.float32
+        )  # [N, S]
         r = max(len(p) for p in poses)
         idx = [np.arange(r) % len(p) for p in poses]  # pad by repeating poses
         quat = np.stack([p.quat[j] for p, j in zip(poses, idx, strict=True)])
@@ -184,6 +200,7 @@ class PlaceEnv(PickEnv):
                 self._rest_z[0],
                 self._rest_down[0],
             )
+            self._stable_down, self._stable_z = self._stable_down[0], self._stable_z[0]
 
     def _start_key(self) -> str:
         cfg = self.config
@@ -495,15 +512,18 @@ class PlaceEnv(PickEnv):
 
     def placed(self, data, info) -> tuple[jax.Array, jax.Array]:
         """(success bool [], xy distance to the target m []): the object lies within
-        `success_xy` of the target in one of its rest poses (down axis within
-        `rest_angle_tol`, COM height within `rest_height_tol`; any yaw)."""
+        `success_xy` of the target on one of its stable faces (down axis within
+        `rest_angle_tol` of the face's normal, COM height within `rest_height_tol`; any yaw;
+        every face that holds it at rest and a round side's whole roll,
+        `rest_poses.object_stable_faces`, not only the reward's `rest_max_stable` diverse
+        faces)."""
         cfg = self.config
         oid = self._object_id(data)
         obj_pos, obj_quat = self._object_pose(data.qpos)
         down = quat_to_mat(obj_quat).T @ jnp.array(
             [0.0, 0.0, -1.0]
         )  # world down in the object frame
-        rest_down, rest_z = self._row(self._rest_down, oid), self._row(self._rest_z, oid)
+        rest_down, rest_z = self._row(self._stable_down, oid), self._row(self._stable_z, oid)
         ang = jnp.arccos(jnp.clip(rest_down @ down, -1.0, 1.0))
         at_rest = jnp.any(
             (ang < cfg.rest_angle_tol) & (jnp.abs(obj_pos[2] - rest_z) < cfg.rest_height_tol)

@@ -11,6 +11,9 @@ pre-grasp: failures far from every pre-grasp are the policy's, failures on one a
 IK error, door/drawer opening as a fraction of its range, joint-limit margins) and
 `far_vs_near` their quartiles in the two groups.
 
+The expert aims at the pre-grasps the reward scores (`reach_grasps`: those the arm reaches
+from its start; `--set reach_grasps=false`: all). `--set FIELD=VALUE` overrides env fields.
+
 Usage: python benchmarks/grasp_handle_expert.py [--impl warp|jax] [--worlds N] [--json OUT]
 (CPU: warp compiles this env in ~30 s, jax in minutes.)
 """
@@ -46,8 +49,18 @@ def main() -> None:
     )
     p.add_argument("--env-from", default="", help="an export dir whose env_config to use")
     p.add_argument("--sampling", default="ball", choices=("ball", "shell"), help="init_sampling")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        help="env config override, e.g. reach_grasps=false or handle_family=u_pull",
+    )
     p.add_argument("--json", default="")
     a = p.parse_args()
+    sets = {}
+    for kv in a.set:
+        if "=" not in kv:
+            raise SystemExit(f"error: --set: expected FIELD=VALUE, got {kv!r}")
+        k, v = kv.split("=", 1)
+        sets[k] = v
     from genjax.imitation.dagger import load_teacher  # an export's policy + its env config
 
     policy_fn, env_cfg = None, None
@@ -71,6 +84,7 @@ def main() -> None:
     else:
         kw = {"impl": a.impl, "grasp_candidates": 256, "num_grasps": 64, "asset.kind": a.kind}
         kw["init_sampling"] = a.sampling
+        kw.update(sets)
         if a.impl == "warp":
             kw["naconmax"] = naconmax
         env = envs_mjx.make("grasp_handle", **kw)
@@ -80,14 +94,17 @@ def main() -> None:
     )
     kp = jnp.asarray(_GRIPPER_KEYPOINTS)
 
-    def expert(data, t):
+    def expert(data, info, t):
         pos, rot, _, _ = env._tcp(data)
         gp, gr = env._grasps_world(*env._handle_pose(data))
         ee = pos + kp @ rot.T
         flip = jnp.array([-1.0, -1.0, 1.0])  # the half-turn twin: the reward scores both
         gp, gr = jnp.concatenate([gp, gp]), jnp.concatenate([gr, gr * flip])
+        reach = info["grasp_reach"].T.reshape(-1)  # the ones the reward scores (reach_grasps)
+        reach = reach | ~jnp.any(reach)
         gk = gp[:, None, :] + jnp.einsum("gij,kj->gki", gr, kp)
-        i = jnp.argmin(jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1))
+        dist = jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1)
+        i = jnp.argmin(jnp.where(reach, dist, jnp.inf))
         goal = jnp.where(t < 50, gp[i] - a.back * gr[i][:, 2], gp[i])
         a_pos = jnp.clip((goal - pos) / cfg.pos_action_scale, -1, 1)
         a_rot = jnp.clip(mat_to_axis_angle(gr[i] @ rot.T) / cfg.rot_action_scale, -1, 1)
@@ -98,7 +115,7 @@ def main() -> None:
         def body(s, xs):
             t, k = xs
             if a.policy == "expert":
-                act = jax.vmap(lambda d: expert(d, t))(s.data)
+                act = jax.vmap(lambda d, i: expert(d, i, t))(s.data, s.info)
             elif policy_fn is not None:
                 act = policy_fn(s.obs)
             elif a.policy == "zero":
@@ -159,6 +176,8 @@ def main() -> None:
         "policy": a.policy,
         "kind": env.config.asset.kind,
         "init_sampling": a.sampling,
+        "overrides": sets,
+        "reach_grasps": env.config.reach_grasps,
         "worlds": a.worlds,
         "grasps_kept": len(env.grasps),
         "success_rate": float(np.asarray(succ)[-1].mean()),

@@ -266,7 +266,8 @@ def test_grasp_handle_multi_handle_batch_runs():
     s0, s = _batch(env, worlds=8)
     hid = _keypoints_follow_own_handle(env, s, kp_at=21)
     assert len(np.unique(np.asarray(s0.data.userdata[:, 0]))) >= 4
-    # The key-point reward term is the distance to the world's own pre-grasps.
+    # The key-point reward term is the distance to the world's own pre-grasps (those its arm
+    # reaches, `reach_grasps`).
     from envs_mjx.skills.grasp_handle import _reward_grasp_keypoint
 
     for w in range(8):
@@ -275,7 +276,7 @@ def test_grasp_handle_multi_handle_batch_runs():
         hp, hr = env._handle_pose(d)
         gp = hp + env._grasp_pos[hid[w]] @ hr.T
         gr = jnp.einsum("ij,gjk->gik", hr, env._grasp_rot[hid[w]])
-        want = float(_reward_grasp_keypoint(p, r, gp, gr))
+        want = float(_reward_grasp_keypoint(p, r, gp, gr, s.info["grasp_reach"][w]))
         assert float(s.metrics["reward/grasp_keypoint"][w]) == pytest.approx(want, abs=1e-4)
 
 

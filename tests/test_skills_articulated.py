@@ -70,6 +70,24 @@ def test_keypoint_and_direction_golden():
     assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.3]), rz2, gp, gr)) == pytest.approx(
         0.0, abs=1e-6
     )
+    # The reach mask [G, 2] (pre-grasp, twin): with grasp 0 out of reach the nearest is grasp
+    # 1, 0.01 m further along x from (0.51, 0, 0.3) ... 1 m away -> |(0.51, 0, -0.7)|.
+    at = jnp.array([0.51, 0.0, 0.3])
+    only1 = jnp.array([[False, False], [True, True]])
+    assert float(_reward_grasp_keypoint(at, rot, gp, gr, only1)) == pytest.approx(
+        float(jnp.linalg.norm(at - gp[1])), abs=1e-5
+    )
+    # ... grasp 0's twin alone: the half-turned gripper counts, the upright one does not.
+    twin0 = jnp.array([[False, True], [False, False]])
+    assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.3]), rz2, gp, gr, twin0)) == (
+        pytest.approx(0.0, abs=1e-6)
+    )
+    assert float(_reward_grasp_keypoint(jnp.array([0.5, 0.0, 0.3]), rot, gp, gr, twin0)) == (
+        pytest.approx(2 * 1.0 / 3, abs=1e-5)
+    )
+    # ... none reachable: every grasp counts again.
+    none = jnp.zeros((2, 2), bool)
+    assert float(_reward_grasp_keypoint(at, rot, gp, gr, none)) == pytest.approx(0.01, abs=1e-6)
     # exp(0.5 * min(-g_x - 0.8, 0)): pointing into the face (-g_x = 1) -> 1; sideways -> e^-0.4.
     assert float(_direction_factor(jnp.array(1.0), 0.5, 0.8)) == pytest.approx(1.0)
     assert float(_direction_factor(jnp.array(0.0), 0.5, 0.8)) == pytest.approx(
@@ -224,6 +242,23 @@ def test_grasp_handle_reset_aims_at_the_handle(grasp_env):
     # twins): without the retry 359 of 1024 door starts missed their pose at a joint limit
     # (benchmarks/start_reach.py; this test fails on the old reset, IK error 0.39 in world 0).
     assert np.all(err < cfg.init_ik_tolerance), err
+    # The reward scores the pre-grasps the arm reaches from its start (reach_grasps): a
+    # masked-in one is an IK solution from the start joints within the tolerance, a masked-out
+    # one not even with 3x the iterations (so the mask is no IK-budget artefact), and each
+    # world keeps some.
+    reach = np.asarray(s.info["grasp_reach"])
+    assert reach.shape == (16, len(grasp_env._grasp_pos), 2) and np.all(reach.any(axis=(1, 2)))
+    flip = jnp.array([-1.0, -1.0, 1.0])
+    for w in range(4):
+        d = jax.tree.map(lambda x, w=w: x[w], s.data)
+        gp, gr = grasp_env._grasps_world(*grasp_env._handle_pose(d))
+        q = d.qpos[grasp_env.kin.qpos_adr]
+        for g in range(0, len(gp), 5):
+            for c, r in enumerate((gr[g], gr[g] * flip)):
+                e = float(grasp_env.kin.ik(q, gp[g], r, iters=60)[1])
+                assert (e < cfg.init_ik_tolerance) == bool(reach[w, g, c]) or (
+                    reach[w, g, c] and e < 0.02
+                ), (w, g, c, e)
     ok = err < 0.005  # starts the IK reached exactly
     for w in np.flatnonzero(ok):
         d = jax.tree.map(lambda x, w=w: x[w], s.data)

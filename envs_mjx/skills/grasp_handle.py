@@ -218,6 +218,12 @@ class GraspHandleConfig(ArticulatedSkillConfig):
     )
     init_ik_tries: int = init_ik_tries_field(16)
     init_ik_tolerance: float = init_ik_tolerance_field()
+    reach_grasps: bool = field(
+        True,
+        doc="the key-point reward scores only the pre-grasps (and half-turn twins) the arm "
+        "reaches from its start (IK error < init_ik_tolerance at the handle's start pose); "
+        "all where none is",
+    )
     pull_steps: int = field(40, doc="scripted pulling steps after closing", low=1)
     pull_distance: float = field(
         0.03, doc="scripted pull along the handle's outward axis (m)", low=0.0
@@ -235,21 +241,25 @@ class GraspHandleConfig(ArticulatedSkillConfig):
             raise ConfigError(f"reward_scales: expected 3 values, got {self.reward_scales!r}")
 
 
-def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w) -> jax.Array:
+def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=None) -> jax.Array:
     """Mean 5-dof key-point distance (m) from the gripper to the nearest pre-grasp pose.
 
     The parallel gripper is symmetric under a half turn about its approach axis, which swaps
     its +-0.5 key-points: both the gripper and its twin are scored (as if the pre-grasp set held
     every grasp's twin, as an antipodal sampler drawing both finger orders would), so a
     pre-grasp whose drawn finger order needs the wrist past its joint limit has its reachable
-    twin."""
+    twin. reach: optional bool [G, 2], which pre-grasps (column 0) and twins (column 1) count
+    (grasp_handle's `reach_grasps`); all of them where none does."""
     kp = jnp.asarray(_GRIPPER_KEYPOINTS)
     ee = tcp_pos + kp @ tcp_rot.T
     ee_twin = tcp_pos + kp @ (tcp_rot * jnp.array([-1.0, -1.0, 1.0])).T
     gk = grasp_pos_w[:, None, :] + jnp.einsum("gij,kj->gki", grasp_rot_w, kp)
     d = jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1)
     d_twin = jnp.mean(jnp.linalg.norm(gk - ee_twin[None], axis=-1), axis=-1)
-    return jnp.minimum(jnp.min(d), jnp.min(d_twin))
+    d2 = jnp.stack([d, d_twin], axis=-1)  # [G, 2]
+    if reach is not None:
+        d2 = jnp.where(reach | ~jnp.any(reach), d2, jnp.inf)
+    return jnp.min(d2)
 
 
 def _direction_factor(neg_gx, temp, threshold) -> jax.Array:
@@ -807,6 +817,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
             "terminal_pending": jnp.zeros((), bool),
             "truncation": jnp.zeros(()),
             "ik_error": ik_err,
+            "grasp_reach": self._grasp_reach(data, handle_id),
         }
         terms = {k: jnp.zeros(()) for k in REWARD_TERMS}
         metrics = {
@@ -819,12 +830,32 @@ class GraspHandleEnv(ArticulatedSkillEnv):
             data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics=metrics, info=info
         )
 
+    def _grasp_reach(self, data, hid):
+        """bool [G, 2]: which pre-grasps (column 0) and half-turn twins (column 1) of the
+        world's handle, at its start pose, the arm reaches from its start joints (IK error <
+        `init_ik_tolerance` after the screening's iterations); all True with `reach_grasps`
+        off. A pre-grasp past a joint limit drew the reward's nearest-grasp term (and the
+        scripted expert) to where the arm cannot go: of 128 door + bar worlds, 16 left the
+        expert 2-5 cm short, 10 of those at a joint limit (`benchmarks/grasp_handle_expert.py`,
+        2026-12-23)."""
+        hp, hr = self._handle_pose(data)
+        gp, gr = self._grasps_world(hp, hr, hid)
+        if not self.config.reach_grasps:
+            return jnp.ones((gp.shape[0], 2), bool)
+        q = data.qpos[self.kin.qpos_adr]
+        rots = jnp.stack([gr, gr * jnp.array([-1.0, -1.0, 1.0])], axis=1)  # [G, 2, 3, 3]
+        err = jax.vmap(
+            jax.vmap(lambda p, r: self.kin.ik(q, p, r, iters=_SCREEN_IK_ITERS)[1], (None, 0)),
+            (0, 0),
+        )(gp, rots)
+        return err < self.config.init_ik_tolerance
+
     def _reward_terms(self, data, info, tcp_pos, tcp_rot):
         hp, hr = self._handle_pose(data)
         gp, gr = self._grasps_world(hp, hr, self._handle_id(data))
         span = jnp.maximum(self._joint_range()[1] - self._joint_range()[0], 1e-6)
         return {
-            "grasp_keypoint": _reward_grasp_keypoint(tcp_pos, tcp_rot, gp, gr),
+            "grasp_keypoint": _reward_grasp_keypoint(tcp_pos, tcp_rot, gp, gr, info["grasp_reach"]),
             "gripper_direction": -(hr.T @ tcp_rot[:, 2])[0],
             "ee_height_change": jnp.abs(tcp_pos[2] - info["prev_z"]),
             "joint_change": jnp.abs(self._joint(data) - info["prev_q"]) / span,

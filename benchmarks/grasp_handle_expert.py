@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
+from envs_mjx.core.config import ConfigError, parse_assignments
 from envs_mjx.core.wrappers import wrap_for_training
 from envs_mjx.robots.panda.kinematics import mat_to_axis_angle
 from envs_mjx.skills.pick import _GRIPPER_KEYPOINTS
@@ -55,12 +56,10 @@ def main() -> None:
     )
     p.add_argument("--json", default="")
     a = p.parse_args()
-    sets = {}
-    for kv in a.set:
-        if "=" not in kv:
-            raise SystemExit(f"error: --set: expected FIELD=VALUE, got {kv!r}")
-        k, v = kv.split("=", 1)
-        sets[k] = v
+    try:
+        sets = parse_assignments(a.set)
+    except ConfigError as e:
+        raise SystemExit(f"error: {e}") from None
     from genjax.imitation.dagger import load_teacher  # an export's policy + its env config
 
     policy_fn, env_cfg = None, None

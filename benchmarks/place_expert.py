@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import jax
@@ -26,6 +25,7 @@ import numpy as np
 
 import envs_mjx
 from envs_mjx.robots.panda.kinematics import quat_to_mat
+from genjax.atomic import write_json
 
 
 def main() -> None:
@@ -98,11 +98,7 @@ def main() -> None:
     }
     print(json.dumps({k: v for k, v in res.items() if k != "per_episode"}))
     if a.json:
-        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
-        tmp = a.json + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(res, f, indent=1)
-        os.replace(tmp, a.json)
+        write_json(a.json, res, indent=1)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
+from envs_mjx.core.config import ConfigError, parse_assignments
 from envs_mjx.core.wrappers import wrap_for_training
 from genjax.atomic import write_json
 
@@ -47,12 +48,10 @@ def main() -> int:
     )
     ap.add_argument("--json", default="")
     a = ap.parse_args()
-    sets = {}
-    for kv in a.set:
-        if "=" not in kv:
-            raise SystemExit(f"error: --set: expected FIELD=VALUE, got {kv!r}")
-        k, v = kv.split("=", 1)
-        sets[k] = v
+    try:
+        sets = parse_assignments(a.set)
+    except ConfigError as e:
+        raise SystemExit(f"error: {e}") from None
     out = {"skill": a.skill, "worlds": a.worlds, "impl": a.impl, "tolerance": a.tolerance,
            "overrides": sets, "backend": jax.default_backend(), "rows": []}
     for tries in [int(t) for t in a.tries.split(",")]:

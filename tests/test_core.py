@@ -12,7 +12,14 @@ import pytest
 
 import envs_mjx
 from envs_mjx.core import AutoResetWrapper, EpisodeWrapper, State, VmapWrapper, wrap_for_training
-from envs_mjx.core.config import ConfigError, apply_overrides, field, from_dict, to_dict
+from envs_mjx.core.config import (
+    ConfigError,
+    apply_overrides,
+    field,
+    from_dict,
+    parse_assignments,
+    to_dict,
+)
 from envs_mjx.core.env import Env
 
 
@@ -143,6 +150,14 @@ def test_config_errors_name_the_field():
         apply_overrides(_Cfg(), {"mode": "c"})
     with pytest.raises(ConfigError, match=r"^bogus: unknown field"):
         apply_overrides(_Cfg(), {"bogus": 1})
+    # --set FIELD=VALUE items: the value keeps any later '='; a bad item names the flag.
+    sets = parse_assignments(["n=2", "mode=b", "asset.kind=a=b"])
+    assert sets == {"n": "2", "mode": "b", "asset.kind": "a=b"}
+    assert apply_overrides(_Cfg(), {"n": sets["n"], "mode": sets["mode"]}).n == 2
+    with pytest.raises(ConfigError, match=r"^--set: expected FIELD=VALUE, got 'n'$"):
+        parse_assignments(["n"])
+    with pytest.raises(ConfigError, match=r"^--env: expected FIELD=VALUE, got '=3'$"):
+        parse_assignments(["=3"], flag="--env")
     cfg = apply_overrides(_Cfg(), {"n": "7", "xs": "0.5,0.6"})
     assert cfg.n == 7 and cfg.xs == (0.5, 0.6)
     assert from_dict(_Cfg, to_dict(cfg)) == cfg

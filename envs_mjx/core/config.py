@@ -119,6 +119,18 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any] | None = None) -> Any:
     return validate(dataclasses.replace(cfg, **direct))
 
 
+def parse_assignments(items: list[str], flag: str = "--set") -> dict[str, str]:
+    """`["FIELD=VALUE", ...]` (a repeated command-line flag) as {FIELD: VALUE} for
+    `apply_overrides`; an item without '=' is a one-line `ConfigError` naming the flag."""
+    out = {}
+    for kv in items:
+        k, sep, v = kv.partition("=")
+        if not sep or not k:
+            raise ConfigError(f"{flag}: expected FIELD=VALUE, got {kv!r}")
+        out[k] = v
+    return out
+
+
 def to_dict(cfg: Any) -> dict:
     """JSON-ready dict of a (nested) config."""
     return dataclasses.asdict(cfg)

@@ -16,8 +16,9 @@ Thesis ch.6 + appendix (THESIS_NOTES.md):
     one of its stable faces (any yaw), i.e. it is on the table, at rest, and let go.
 Rest poses come from `envs_mjx.assets.rest_poses` (the reward's: up to `rest_max_stable`
 diverse stable faces x 8 yaws; the success test's: every stable face and a round side's
-whole roll; faces kept only if the object stays at rest on them in simulation). Works with the multi-object batch (`num_objects > 0`): every table
-(rest poses, key-points, grasps, start states) is indexed by the world's object id.
+whole roll; faces kept only if the object stays at rest on them in simulation). Works with
+the multi-object batch (`num_objects > 0`): every table (rest poses, stable faces,
+key-points, grasps, start states) is indexed by the world's object id.
 Observation (float32 [obs_dim]): TCP pos (3), TCP quat (4), TCP linear+angular velocity (6),
 object pos (3), object quat (4), 16 object key-points (48), target object position (3),
 finger joints (2), clutter xy relative to the target (2 per clutter), obstacle centre xyz +

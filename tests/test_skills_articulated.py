@@ -14,9 +14,11 @@ import pytest
 import envs_mjx
 from envs_mjx.skills.articulate import ArticulateConfig, ArticulateEnv, dof_ratio, joint_target
 from envs_mjx.skills.grasp_handle import (
+    _GRIPPER_KEYPOINTS,
     GraspHandleConfig,
     GraspHandleEnv,
     _direction_factor,
+    _nearest_grasp,
     _reward_grasp_keypoint,
 )
 
@@ -93,6 +95,30 @@ def test_keypoint_and_direction_golden():
     assert float(_direction_factor(jnp.array(0.0), 0.5, 0.8)) == pytest.approx(
         np.exp(-0.4), abs=1e-6
     )
+
+
+def test_nearest_grasp_golden():
+    # The pose the key-point reward measures to (obs_grasp_target): the nearest scored pre-grasp,
+    # or its half-turn twin where the half-turned gripper is the nearer.
+    rot = jnp.eye(3)
+    gp, gr = jnp.array([[0.5, 0.0, 0.3], [0.0, 0.0, 1.0]]), jnp.stack([rot, rot])
+    rz2 = jnp.diag(jnp.array([-1.0, -1.0, 1.0]))
+    d, p, r = _nearest_grasp(jnp.array([0.51, 0.0, 0.3]), rot, gp, gr)
+    assert float(d) == pytest.approx(0.01, abs=1e-6)
+    np.testing.assert_allclose(p, [0.5, 0.0, 0.3]) and np.testing.assert_allclose(r, rot)
+    # grasp 0's twin alone scored: the upright gripper measures to the twin pose diag(-1,-1,1)
+    # at 2/3 m (the +-0.5 key-points swap), the half-turned one sits on it (0).
+    twin0 = jnp.array([[False, True], [False, False]])
+    d, p, r = _nearest_grasp(jnp.array([0.5, 0.0, 0.3]), rot, gp, gr, twin0)
+    assert float(d) == pytest.approx(2 * 1.0 / 3, abs=1e-5)
+    np.testing.assert_allclose(r, rz2)
+    d, p, r = _nearest_grasp(jnp.array([0.5, 0.0, 0.3]), rz2, gp, gr, twin0)
+    assert float(d) == pytest.approx(0.0, abs=1e-6)
+    np.testing.assert_allclose(r, rz2)
+    # grasp 1 alone: its pose, whatever the gripper's.
+    only1 = jnp.array([[False, False], [True, True]])
+    d, p, r = _nearest_grasp(jnp.array([0.51, 0.0, 0.3]), rot, gp, gr, only1)
+    np.testing.assert_allclose(p, [0.0, 0.0, 1.0]) and np.testing.assert_allclose(r, rot)
 
 
 def test_grasp_handle_reward_weighted_sum_golden():
@@ -229,6 +255,26 @@ def test_grasp_handle_shapes_and_filter(grasp_env):
     away = pos - 0.12 * rot[:, :, 2]
     assert not np.any(np.asarray(check(away, rot)))
     assert 0 < len(grasp_env.grasps) <= 32
+
+
+@pytest.mark.slow
+def test_grasp_handle_optional_observations():
+    # obs_grasp_target appends the reward's nearest scored pre-grasp in the TCP frame (9) and
+    # obs_arm_joints the arm joints scaled over their limits (7): the target's key-point
+    # distance from the TCP is the grasp_keypoint term the same observation reports.
+    env = envs_mjx.make("grasp_handle", obs_grasp_target=True, obs_arm_joints=True, **_SMALL)
+    assert env.observation_size == 73 + 9 + 7
+    s = _check_batch(env)
+    obs = np.asarray(s.obs)
+    t, c0, c1, q = obs[:, -16:-13], obs[:, -13:-10], obs[:, -10:-7], obs[:, -7:]
+    r = np.stack([c0, c1, np.cross(c0, c1)], axis=-1)  # [B, 3, 3], columns
+    kp = np.asarray(_GRIPPER_KEYPOINTS)
+    d = np.linalg.norm(t[:, None] + kp @ r.transpose(0, 2, 1) - kp[None], axis=-1).mean(-1)
+    np.testing.assert_allclose(d, np.asarray(s.metrics["reward/grasp_keypoint"]), atol=2e-5)
+    assert np.all(np.abs(q) <= 1.0 + 1e-5)
+    lo, hi = np.asarray(env.kin.lower), np.asarray(env.kin.upper)
+    qa = np.asarray(s.data.qpos[:, env.kin.qpos_adr])
+    np.testing.assert_allclose(q, 2 * (qa - lo) / (hi - lo) - 1, atol=1e-5)
 
 
 @pytest.mark.slow

@@ -224,6 +224,14 @@ class GraspHandleConfig(ArticulatedSkillConfig):
         "reaches from its start (IK error < init_ik_tolerance at the handle's start pose); "
         "all where none is",
     )
+    obs_grasp_target: bool = field(
+        False,
+        doc="append the reward's nearest scored pre-grasp to the observation: its position (m) "
+        "and rotation's first two columns in the TCP frame (a privileged teacher input)",
+    )
+    obs_arm_joints: bool = field(
+        False, doc="append the arm's 7 joint positions, scaled to [-1, 1] over their limits"
+    )
     pull_steps: int = field(40, doc="scripted pulling steps after closing", low=1)
     pull_distance: float = field(
         0.03, doc="scripted pull along the handle's outward axis (m)", low=0.0
@@ -250,6 +258,14 @@ def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=Non
     pre-grasp whose drawn finger order needs the wrist past its joint limit has its reachable
     twin. reach: optional bool [G, 2], which pre-grasps (column 0) and twins (column 1) count
     (grasp_handle's `reach_grasps`); all of them where none does."""
+    return _nearest_grasp(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach)[0]
+
+
+def _nearest_grasp(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=None):
+    """(distance (m), position [3], rotation [3, 3]) of the pre-grasp nearest the gripper by
+    `_reward_grasp_keypoint`'s metric. Where the gripper's half-turn twin is the nearer, the
+    pose returned is the grasp's own twin (its x and y axes negated: the gripper's key-point
+    set maps onto itself under the half turn, so the distance is the same)."""
     kp = jnp.asarray(_GRIPPER_KEYPOINTS)
     ee = tcp_pos + kp @ tcp_rot.T
     ee_twin = tcp_pos + kp @ (tcp_rot * jnp.array([-1.0, -1.0, 1.0])).T
@@ -259,7 +275,10 @@ def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=Non
     d2 = jnp.stack([d, d_twin], axis=-1)  # [G, 2]
     if reach is not None:
         d2 = jnp.where(reach | ~jnp.any(reach), d2, jnp.inf)
-    return jnp.min(d2)
+    i = jnp.argmin(d2)
+    g, twin = i // 2, i % 2
+    rot = grasp_rot_w[g] * jnp.where(twin == 1, jnp.array([-1.0, -1.0, 1.0]), 1.0)
+    return jnp.min(d2), grasp_pos_w[g], rot
 
 
 def _direction_factor(neg_gx, temp, threshold) -> jax.Array:
@@ -825,7 +844,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
             "success": jnp.zeros(()),
             "diverged": jnp.zeros(()),
         }
-        obs = self._obs(data, terms, jnp.zeros(()), tcp)
+        obs = self._obs(data, info, terms, jnp.zeros(()), tcp)
         return State(
             data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics=metrics, info=info
         )
@@ -873,12 +892,21 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         )
         return dense - s[1] * terms["ee_height_change"] - s[2] * terms["joint_change"]
 
-    def _obs(self, data, terms, last, tcp):
+    def _obs(self, data, info, terms, last, tcp):
+        cfg = self.config
         parts = self._obs_common(data, tcp)
         parts += [
             jnp.stack([terms["joint_change"], terms["grasp_keypoint"], terms["ee_height_change"]]),
             jnp.reshape(last, (1,)),
         ]
+        if cfg.obs_grasp_target:
+            p, r = tcp[0], tcp[1]
+            gp, gr = self._grasps_world(*self._handle_pose(data), self._handle_id(data))
+            _, tp, trot = _nearest_grasp(p, r, gp, gr, info["grasp_reach"])
+            parts += [r.T @ (tp - p), (r.T @ trot)[:, :2].T]
+        if cfg.obs_arm_joints:
+            lo, hi = jnp.asarray(self.kin.lower), jnp.asarray(self.kin.upper)
+            parts.append(2.0 * (data.qpos[self.kin.qpos_adr] - lo) / (hi - lo) - 1.0)
         return jnp.concatenate([jnp.ravel(x) for x in parts]).astype(jnp.float32)
 
     def policy_step(self, state: State, action: jax.Array) -> State:
@@ -893,7 +921,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         last = t >= cfg.episode_length
         info = {**state.info, "t": t, "prev_q": self._joint(data), "prev_z": tcp[0][2]}
         metrics = {**{f"reward/{k}": v for k, v in terms.items()}, "success": jnp.zeros(())}
-        obs = self._obs(data, terms, last.astype(jnp.float32), tcp)
+        obs = self._obs(data, state.info, terms, last.astype(jnp.float32), tcp)
         obs, reward, metrics, diverged = self._guard(data, obs, reward, metrics)
         info = {**info, "terminal_pending": last & ~diverged}
         done = (last | diverged).astype(jnp.float32)

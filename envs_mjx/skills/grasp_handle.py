@@ -739,13 +739,18 @@ class GraspHandleEnv(ArticulatedSkillEnv):
             p = jnp.asarray(self.handle_probs(), jnp.float32)
             hid = jax.random.choice(jax.random.fold_in(key, 1), len(p), p=p)
         centre, kps = self._row(self._grip_centre, hid), self._row(self._keypoints, hid)
+        # One placement serves both the start screening and compose's state.
+        placed = self._placed(root_pos, root_quat, q0, hid)
         offset_h, aim_h, noise, roll = self._reachable_start(
-            k[3], k[4], root_pos, root_quat, q0, hid, centre, kps
+            k[3], k[4], placed[1], hid, centre, kps
         )
-        return self.compose(k[0], root_pos, root_quat, q0, offset_h, roll, aim_h, noise, hid)
+        return self.compose(
+            k[0], root_pos, root_quat, q0, offset_h, roll, aim_h, noise, hid, placed=placed
+        )
 
-    def _reachable_start(self, k_offset, k_roll, root_pos, root_quat, q0, hid, centre, kps):
-        """(offset, aim, rotation noise or None, roll) of a start TCP pose the arm can reach.
+    def _reachable_start(self, k_offset, k_roll, handle_pose, hid, centre, kps):
+        """(offset, aim, rotation noise or None, roll) of a start TCP pose the arm can reach;
+        handle_pose: (pos [3], rot [3, 3]) of the placed handle in the world (`_placed`).
 
         Draws `init_ik_tries` start poses of the sampler and, for each, its half-turn twin
         about the approach axis (roll + pi: the same gripper and key-points, so the roll stays
@@ -768,7 +773,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         at = lambda i: jax.tree.map(lambda x: x[i], cand)
         if cfg.init_ik_tries == 0:  # the sampler alone, reached or not
             return at(0)
-        _, (hp, hr) = self._placed(root_pos, root_quat, q0, hid)
+        hp, hr = handle_pose
 
         def err(offset_h, aim_h, noise, roll):
             pos, rot = self._start_target(hp, hr, hid, offset_h, roll, aim_h, noise)
@@ -798,12 +803,17 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         aim_h=None,
         rot_noise=None,
         handle_id=None,
+        placed=None,
     ) -> State:
         """Initial state: asset root pose (world), joint `q0`, TCP at handle grip centre +
         `offset_h` ([3], handle frame, m) pointing at `aim_h` (handle frame; default the grip
         centre) with `roll` (rad), then rotated by `rot_noise` ([3, 3], world; default none).
-        handle_id: int32 [] handle of the multi-handle batch (required there, else unused)."""
-        data, (hp, hr) = self._placed(root_pos, root_quat, q0, handle_id)
+        handle_id: int32 [] handle of the multi-handle batch (required there, else unused).
+        placed: `_placed(root_pos, root_quat, q0, handle_id)` where the caller already has it
+        (reset does), else computed here."""
+        if placed is None:
+            placed = self._placed(root_pos, root_quat, q0, handle_id)
+        data, (hp, hr) = placed
         tcp_pos, tcp_rot = self._start_target(hp, hr, handle_id, offset_h, roll, aim_h, rot_noise)
         data, ik_err = self._arm_at(data, tcp_pos, tcp_rot, jnp.full((2,), FINGER_MAX))
         tcp = self._tcp(data)

@@ -104,6 +104,15 @@ def test_stable_faces_cover_a_capsule_roll():
     gaps = np.diff(np.concatenate([r, r[:1] + 360.0]))
     assert len(down) > 12 and gaps.max() <= np.degrees(0.2) + 1e-3
     assert np.all(h2 >= h[0] - 1e-6) and np.all(h2 - h[0] < 1e-3)  # edges sit < 1 mm higher
+    # place builds both sets in one pass sharing the faces and their drops: the same sets.
+    poses, (down3, h3) = rest_poses.object_rest_poses_and_faces(
+        cap, hulls, 6, 8, roll_step=0.2, seconds=0.5
+    )
+    alone = rest_poses.object_rest_poses(cap, hulls, 6, 8, seconds=0.5)
+    for name in ("quat", "height", "stable_id", "yaw"):
+        np.testing.assert_array_equal(getattr(poses, name), getattr(alone, name))
+    np.testing.assert_array_equal(down3, down)
+    np.testing.assert_array_equal(h3, h2)
 
 
 def test_success_accepts_every_stable_face_whatever_the_reward_set(place_env, rollout):

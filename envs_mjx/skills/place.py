@@ -161,20 +161,16 @@ class PlaceEnv(PickEnv):
         poses, faces = [], []
         for i in range(n):
             hulls, asset = self._hulls(i)
-            poses.append(
-                rest_poses.object_rest_poses(
-                    asset,
-                    hulls,
-                    cfg.rest_max_stable,
-                    cfg.rest_num_yaw,
-                    seconds=cfg.rest_check_seconds,
-                )
+            p, f = rest_poses.object_rest_poses_and_faces(
+                asset,
+                hulls,
+                cfg.rest_max_stable,
+                cfg.rest_num_yaw,
+                roll_step=cfg.rest_angle_tol,
+                seconds=cfg.rest_check_seconds,
             )
-            faces.append(
-                rest_poses.object_stable_faces(
-                    asset, hulls, roll_step=cfg.rest_angle_tol, seconds=cfg.rest_check_seconds
-                )
-            )
+            poses.append(p)
+            faces.append(f)
         self.rest_poses = poses
         self.stable_faces = faces  # per object: (down axes [S, 3], COM heights [S]) at rest
         s_max = max(len(h) for _, h in faces)

@@ -8,11 +8,15 @@ was trained in (its `env_config`; `--impl` still picks the backend), and `--env-
 any policy in that env. The JSON splits success by the final key-point distance to the nearest
 pre-grasp: failures far from every pre-grasp are the policy's, failures on one are the grasp's;
 `per_world` lists each world's start facts (distance, bearing, handle height and reach, start
-IK error, door/drawer opening as a fraction of its range, joint-limit margins) and
-`far_vs_near` their quartiles in the two groups.
+IK error, door/drawer opening as a fraction of its range, joint-limit margins), where the
+policy's own steps took the gripper (closest key-point distance and its step, largest door or
+drawer motion, the end TCP position, approach and finger axes in the handle frame, the end
+position and finger-axis error to the nearest scored pre-grasp, the arm joint that came nearest
+its limit) and `far_vs_near` their quartiles in the two groups.
 
 The expert aims at the pre-grasps the reward scores (`reach_grasps`: those the arm reaches
-from its start; `--set reach_grasps=false`: all). `--set FIELD=VALUE` overrides env fields.
+from its start; `--set reach_grasps=false`: all). `--set FIELD=VALUE` overrides env fields (also
+those of `--env-from`/`--policy export:`).
 
 Usage: python benchmarks/grasp_handle_expert.py [--impl warp|jax] [--worlds N] [--json OUT]
 (CPU: warp compiles this env in ~30 s, jax in minutes.)
@@ -33,7 +37,8 @@ import envs_mjx
 from envs_mjx.core.config import ConfigError, parse_assignments
 from envs_mjx.core.wrappers import wrap_for_training
 from envs_mjx.robots.panda.kinematics import mat_to_axis_angle
-from envs_mjx.skills.pick import _GRIPPER_KEYPOINTS
+from envs_mjx.skills.grasp_handle import _nearest_grasp
+from envs_mjx.skills.pick import _GRIPPER_KEYPOINTS as _POSE_KEYPOINTS  # incl. the approach
 
 
 def main() -> None:
@@ -53,6 +58,11 @@ def main() -> None:
     p.add_argument(
         "--set", action="append", default=[], metavar="FIELD=VALUE",
         help="env config override, e.g. reach_grasps=false or handle_family=u_pull",
+    )
+    p.add_argument(
+        "--aim", default="pose", choices=("pose", "reward"),
+        help="expert: nearest scored pre-grasp by the full pose (default) or by the reward's "
+        "5-dof key-points",
     )
     p.add_argument("--json", default="")
     a = p.parse_args()
@@ -79,7 +89,9 @@ def main() -> None:
             raise SystemExit(f"error: --policy/--env-from: a {skill!r} export, not grasp_handle")
 
         env_cfg = dict(env_cfg, impl=a.impl, **({"naconmax": naconmax} if a.impl == "warp" else {}))
-        env = envs_mjx.make(skill, config=from_dict(type(envs_mjx.default_config(skill)), env_cfg))
+        env = envs_mjx.make(
+            skill, config=from_dict(type(envs_mjx.default_config(skill)), env_cfg), **sets
+        )
     else:
         kw = {"impl": a.impl, "grasp_candidates": 256, "num_grasps": 64, "asset.kind": a.kind}
         kw["init_sampling"] = a.sampling
@@ -91,11 +103,17 @@ def main() -> None:
     benv = wrap_for_training(
         env, env.episode_length, 1, env.randomization_fn(), num_worlds=a.worlds
     )
-    kp = jnp.asarray(_GRIPPER_KEYPOINTS)
+
+    kp = jnp.asarray(_POSE_KEYPOINTS)
 
     def expert(data, info, t):
+        """Servo to the nearest pre-grasp by the full pose (pick's 4 key-points, which add the
+        approach axis) among those the reward scores. The reward's own 5-dof metric (blind to
+        turns about the finger axis) picks grasps whose approach needs turning: aimed by it,
+        this expert succeeded in 69.5 % of 256 door + bar worlds vs 93.0 % (128) by the full
+        pose (2026-12-23_grasp_handle_ppo_failures_cpu.json)."""
         pos, rot, _, _ = env._tcp(data)
-        gp, gr = env._grasps_world(*env._handle_pose(data))
+        gp, gr = env._grasps_world(*env._handle_pose(data), env._handle_id(data))
         ee = pos + kp @ rot.T
         flip = jnp.array([-1.0, -1.0, 1.0])  # the half-turn twin: the reward scores both
         gp, gr = jnp.concatenate([gp, gp]), jnp.concatenate([gr, gr * flip])
@@ -104,9 +122,14 @@ def main() -> None:
         gk = gp[:, None, :] + jnp.einsum("gij,kj->gki", gr, kp)
         dist = jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1)
         i = jnp.argmin(jnp.where(reach, dist, jnp.inf))
-        goal = jnp.where(t < 50, gp[i] - a.back * gr[i][:, 2], gp[i])
+        g_pos, g_rot = gp[i], gr[i]
+        if a.aim == "reward":
+            half = len(gp) // 2  # the grasps without their twins (_nearest_grasp adds them)
+            _, g_pos, g_rot = _nearest_grasp(pos, rot, gp[:half], gr[:half], info["grasp_reach"],
+                                             env._reward_keypoints)  # fmt: skip
+        goal = jnp.where(t < 50, g_pos - a.back * g_rot[:, 2], g_pos)
         a_pos = jnp.clip((goal - pos) / cfg.pos_action_scale, -1, 1)
-        a_rot = jnp.clip(mat_to_axis_angle(gr[i] @ rot.T) / cfg.rot_action_scale, -1, 1)
+        a_rot = jnp.clip(mat_to_axis_angle(g_rot @ rot.T) / cfg.rot_action_scale, -1, 1)
         return jnp.concatenate([a_pos, a_rot])
 
     @jax.jit
@@ -123,12 +146,29 @@ def main() -> None:
                 act = jnp.clip(jax.random.normal(k, (a.worlds, 6)), -1.0, 1.0)
             s = benv.step(s, act)
             q_arm = s.data.qpos[:, env.kin.qpos_adr]
-            return s, (s.metrics["success"], s.metrics["reward/grasp_keypoint"], s.reward, q_arm)
+            return s, (s.metrics["success"], s.metrics["reward/grasp_keypoint"], s.reward, q_arm,
+                       jax.vmap(env._joint)(s.data), jax.vmap(tcp_in_handle)(s.data),
+                       jax.vmap(nearest_grasp_error)(s.data, s.info))
 
         steps = jnp.arange(cfg.episode_length)
         xs = (steps, jax.random.split(jax.random.PRNGKey(2), cfg.episode_length))
         s0 = benv.reset(keys)
         return start_features(s0), jax.lax.scan(body, s0, xs)[1]
+
+    def tcp_in_handle(data):
+        """The TCP's position (m), approach axis and finger axis in the handle frame."""
+        pos, rot, _, _ = env._tcp(data)
+        hp, hr = env._handle_pose(data)
+        return jnp.concatenate([(pos - hp) @ hr, rot[:, 2] @ hr, rot[:, 1] @ hr])
+
+    def nearest_grasp_error(data, info):
+        """Position (m) and finger-axis angle (rad; the key-point metric's 5 dof) error to the
+        reward's nearest scored pre-grasp."""
+        pos, rot, _, _ = env._tcp(data)
+        gp, gr = env._grasps_world(*env._handle_pose(data), env._handle_id(data))
+        _, g_pos, g_rot = _nearest_grasp(pos, rot, gp, gr, info["grasp_reach"], env._reward_keypoints)
+        ang = jnp.arccos(jnp.clip(rot[:, 1] @ g_rot[:, 1], -1.0, 1.0))
+        return jnp.stack([jnp.linalg.norm(g_pos - pos), ang])
 
     def start_features(s0):
         """Per-world start facts: where the asset stands, where its handle is, how well the
@@ -144,6 +184,7 @@ def main() -> None:
             "start_joint_ratio": (jax.vmap(env._joint)(s0.data) - env._joint_range()[0])
             / (env._joint_range()[1] - env._joint_range()[0]),
             "start_joint_margin_rad": joint_margin(s0.data.qpos[:, env.kin.qpos_adr]),
+            "start_joint": jax.vmap(env._joint)(s0.data),
         }
 
     def joint_margin(q):
@@ -151,7 +192,7 @@ def main() -> None:
         return jnp.min(jnp.minimum(q - lo, hi - q), axis=-1)
 
     t0 = time.time()
-    feats, (succ, dist, rew, q_arm) = jax.device_get(
+    feats, (succ, dist, rew, q_arm, door, tcp_h, gerr) = jax.device_get(
         run(jax.random.split(jax.random.PRNGKey(1), a.worlds))
     )
     feats = {k: np.asarray(v) for k, v in feats.items()}
@@ -161,6 +202,22 @@ def main() -> None:
         jnp.min(jax.vmap(joint_margin)(jnp.asarray(q_arm[:-1])), axis=0)
     )
     final_succ, final_dist = np.asarray(succ)[-1], np.asarray(dist)[-2]
+    # where the policy's own steps (not the terminal close + pull) took the gripper
+    dist, door, tcp_h = np.asarray(dist), np.asarray(door), np.asarray(tcp_h)
+    feats["min_keypoint_distance_m"] = dist[:-1].min(0)
+    feats["steps_to_min_keypoint"] = dist[:-1].argmin(0).astype(float)
+    feats["door_moved_max"] = np.abs(door[:-1] - feats["start_joint"]).max(0)
+    for j, name in enumerate(("x", "y", "z")):
+        feats[f"end_tcp_{name}_handle_m"] = tcp_h[-2, :, j]
+        feats[f"end_approach_{name}_handle"] = tcp_h[-2, :, 3 + j]
+        feats[f"end_finger_axis_{name}_handle"] = tcp_h[-2, :, 6 + j]
+    lo, hi = np.asarray(env.kin.lower), np.asarray(env.kin.upper)
+    per_joint = np.minimum(np.asarray(q_arm)[:-1] - lo, hi - np.asarray(q_arm)[:-1])  # [T, W, 7]
+    feats["min_margin_joint"] = per_joint.min(0).argmin(-1).astype(float) + 1  # Panda joint 1-7
+    feats["step1_finger_axis_z_handle"] = tcp_h[0, :, 8]
+    feats["step1_nearest_grasp_finger_axis_err_rad"] = np.asarray(gerr)[0, :, 1]
+    feats["end_nearest_grasp_pos_err_m"] = np.asarray(gerr)[-2, :, 0]
+    feats["end_nearest_grasp_finger_axis_err_rad"] = np.asarray(gerr)[-2, :, 1]
     bins = [(0.0, 0.01), (0.01, 0.02), (0.02, 0.05), (0.05, np.inf)]
     by_distance = {}
     for lo, hi in bins:
@@ -176,6 +233,7 @@ def main() -> None:
         "kind": env.config.asset.kind,
         "init_sampling": a.sampling,
         "overrides": sets,
+        "aim": a.aim if a.policy == "expert" else None,
         "reach_grasps": env.config.reach_grasps,
         "worlds": a.worlds,
         "grasps_kept": len(env.grasps),
@@ -197,7 +255,7 @@ def main() -> None:
         "wall_s": round(time.time() - t0, 1),
         "backend": jax.default_backend(),
     }
-    print(json.dumps(res))
+    print(json.dumps({k: v for k, v in res.items() if k != "per_world"}))
     if a.json:
         os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
         with open(a.json, "w") as f:

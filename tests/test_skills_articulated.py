@@ -14,7 +14,7 @@ import pytest
 import envs_mjx
 from envs_mjx.skills.articulate import ArticulateConfig, ArticulateEnv, dof_ratio, joint_target
 from envs_mjx.skills.grasp_handle import (
-    _GRIPPER_KEYPOINTS,
+    _GRIPPER_KEYPOINTS_6DOF,
     GraspHandleConfig,
     GraspHandleEnv,
     _direction_factor,
@@ -115,6 +115,16 @@ def test_nearest_grasp_golden():
     d, p, r = _nearest_grasp(jnp.array([0.5, 0.0, 0.3]), rz2, gp, gr, twin0)
     assert float(d) == pytest.approx(0.0, abs=1e-6)
     np.testing.assert_allclose(r, rz2)
+    # keypoint_dof 6: a quarter turn about the closing axis (y) is no longer free (the approach
+    # point at 0.5 m moves by 0.5*sqrt(2): mean over 4 points 0.1768), the half-turn twin still is.
+    ry = jnp.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    at0 = jnp.array([0.5, 0.0, 0.3])
+    assert float(_reward_grasp_keypoint(at0, ry, gp, gr)) == pytest.approx(0.0, abs=1e-6)
+    six = _GRIPPER_KEYPOINTS_6DOF
+    assert float(_reward_grasp_keypoint(at0, ry, gp, gr, None, six)) == pytest.approx(
+        0.5 * 2**0.5 / 4, abs=1e-5
+    )
+    assert float(_reward_grasp_keypoint(at0, rz2, gp, gr, None, six)) == pytest.approx(0.0, abs=1e-6)
     # grasp 1 alone: its pose, whatever the gripper's.
     only1 = jnp.array([[False, False], [True, True]])
     d, p, r = _nearest_grasp(jnp.array([0.51, 0.0, 0.3]), rot, gp, gr, only1)
@@ -259,16 +269,19 @@ def test_grasp_handle_shapes_and_filter(grasp_env):
 
 @pytest.mark.slow
 def test_grasp_handle_optional_observations():
-    # obs_grasp_target appends the reward's nearest scored pre-grasp in the TCP frame (9) and
-    # obs_arm_joints the arm joints scaled over their limits (7): the target's key-point
-    # distance from the TCP is the grasp_keypoint term the same observation reports.
-    env = envs_mjx.make("grasp_handle", obs_grasp_target=True, obs_arm_joints=True, **_SMALL)
+    # obs_grasp_target appends the reward's nearest scored pre-grasp in the TCP frame (position,
+    # closing and approach axes: 9) and obs_arm_joints the arm joints scaled over their limits
+    # (7): the target's key-point distance from the TCP is the grasp_keypoint term the same
+    # observation reports (here with keypoint_dof 6, the approach axis counting).
+    env = envs_mjx.make(
+        "grasp_handle", obs_grasp_target=True, obs_arm_joints=True, keypoint_dof=6, **_SMALL
+    )
     assert env.observation_size == 73 + 9 + 7
     s = _check_batch(env)
     obs = np.asarray(s.obs)
-    t, c0, c1, q = obs[:, -16:-13], obs[:, -13:-10], obs[:, -10:-7], obs[:, -7:]
-    r = np.stack([c0, c1, np.cross(c0, c1)], axis=-1)  # [B, 3, 3], columns
-    kp = np.asarray(_GRIPPER_KEYPOINTS)
+    t, y, z, q = obs[:, -16:-13], obs[:, -13:-10], obs[:, -10:-7], obs[:, -7:]
+    r = np.stack([np.cross(y, z), y, z], axis=-1)  # [B, 3, 3], columns x, y, z
+    kp = np.asarray(_GRIPPER_KEYPOINTS_6DOF)
     d = np.linalg.norm(t[:, None] + kp @ r.transpose(0, 2, 1) - kp[None], axis=-1).mean(-1)
     np.testing.assert_allclose(d, np.asarray(s.metrics["reward/grasp_keypoint"]), atol=2e-5)
     assert np.all(np.abs(q) <= 1.0 + 1e-5)

@@ -78,6 +78,10 @@ REWARD_TERMS = ("grasp_keypoint", "gripper_direction", "ee_height_change", "join
 #: ManipGen's 5-dof gripper key-points (TCP frame, m): the centre and +-0.5 along the closing
 #: axis, so rotation about that axis is free (`gripper_keypoint_dof: 5`, scale 0.5).
 _GRIPPER_KEYPOINTS = np.array([[0.0, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, -0.5, 0.0]], np.float32)
+#: 6-dof: the same plus 0.5 along the approach axis, so a turn about the closing axis (a
+#: different approach) counts too (`keypoint_dof: 6`). Both sets map onto themselves under the
+#: gripper's half turn about its approach axis (the twin scoring relies on it).
+_GRIPPER_KEYPOINTS_6DOF = np.concatenate([_GRIPPER_KEYPOINTS, [[0.0, 0.0, 0.5]]]).astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,10 +228,17 @@ class GraspHandleConfig(ArticulatedSkillConfig):
         "reaches from its start (IK error < init_ik_tolerance at the handle's start pose); "
         "all where none is",
     )
+    keypoint_dof: int = field(
+        5,
+        doc="gripper key-points of the reward's pre-grasp distance: 5 (ManipGen's: the centre "
+        "and +-0.5 m along the closing axis, a turn about that axis free) or 6 (plus 0.5 m "
+        "along the approach axis)",
+        choices=(5, 6),
+    )
     obs_grasp_target: bool = field(
         False,
-        doc="append the reward's nearest scored pre-grasp to the observation: its position (m) "
-        "and rotation's first two columns in the TCP frame (a privileged teacher input)",
+        doc="append the reward's nearest scored pre-grasp to the observation: its position (m), "
+        "closing and approach axes in the TCP frame (a privileged teacher input)",
     )
     obs_arm_joints: bool = field(
         False, doc="append the arm's 7 joint positions, scaled to [-1, 1] over their limits"
@@ -249,7 +260,9 @@ class GraspHandleConfig(ArticulatedSkillConfig):
             raise ConfigError(f"reward_scales: expected 3 values, got {self.reward_scales!r}")
 
 
-def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=None) -> jax.Array:
+def _reward_grasp_keypoint(
+    tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=None, keypoints=_GRIPPER_KEYPOINTS
+) -> jax.Array:
     """Mean 5-dof key-point distance (m) from the gripper to the nearest pre-grasp pose.
 
     The parallel gripper is symmetric under a half turn about its approach axis, which swaps
@@ -257,16 +270,19 @@ def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=Non
     every grasp's twin, as an antipodal sampler drawing both finger orders would), so a
     pre-grasp whose drawn finger order needs the wrist past its joint limit has its reachable
     twin. reach: optional bool [G, 2], which pre-grasps (column 0) and twins (column 1) count
-    (grasp_handle's `reach_grasps`); all of them where none does."""
-    return _nearest_grasp(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach)[0]
+    (grasp_handle's `reach_grasps`); all of them where none does. keypoints: the gripper's
+    (TCP frame, [K, 3]; `_GRIPPER_KEYPOINTS_6DOF` for grasp_handle's `keypoint_dof` 6)."""
+    return _nearest_grasp(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach, keypoints)[0]
 
 
-def _nearest_grasp(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=None):
+def _nearest_grasp(
+    tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=None, keypoints=_GRIPPER_KEYPOINTS
+):
     """(distance (m), position [3], rotation [3, 3]) of the pre-grasp nearest the gripper by
     `_reward_grasp_keypoint`'s metric. Where the gripper's half-turn twin is the nearer, the
     pose returned is the grasp's own twin (its x and y axes negated: the gripper's key-point
     set maps onto itself under the half turn, so the distance is the same)."""
-    kp = jnp.asarray(_GRIPPER_KEYPOINTS)
+    kp = jnp.asarray(keypoints)
     ee = tcp_pos + kp @ tcp_rot.T
     ee_twin = tcp_pos + kp @ (tcp_rot * jnp.array([-1.0, -1.0, 1.0])).T
     gk = grasp_pos_w[:, None, :] + jnp.einsum("gij,kj->gki", grasp_rot_w, kp)
@@ -746,6 +762,8 @@ class GraspHandleEnv(ArticulatedSkillEnv):
 
     def __init__(self, config: GraspHandleConfig = GraspHandleConfig(), handle=None, grasps=None):
         super().__init__(config, handle, grasps)
+        six = config.keypoint_dof == 6
+        self._reward_keypoints = _GRIPPER_KEYPOINTS_6DOF if six else _GRIPPER_KEYPOINTS
 
     def reset(self, key: jax.Array) -> State:
         cfg = self.config
@@ -884,7 +902,9 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         gp, gr = self._grasps_world(hp, hr, self._handle_id(data))
         span = jnp.maximum(self._joint_range()[1] - self._joint_range()[0], 1e-6)
         return {
-            "grasp_keypoint": _reward_grasp_keypoint(tcp_pos, tcp_rot, gp, gr, info["grasp_reach"]),
+            "grasp_keypoint": _reward_grasp_keypoint(
+                tcp_pos, tcp_rot, gp, gr, info["grasp_reach"], self._reward_keypoints
+            ),
             "gripper_direction": -(hr.T @ tcp_rot[:, 2])[0],
             "ee_height_change": jnp.abs(tcp_pos[2] - info["prev_z"]),
             "joint_change": jnp.abs(self._joint(data) - info["prev_q"]) / span,
@@ -912,8 +932,8 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         if cfg.obs_grasp_target:
             p, r = tcp[0], tcp[1]
             gp, gr = self._grasps_world(*self._handle_pose(data), self._handle_id(data))
-            _, tp, trot = _nearest_grasp(p, r, gp, gr, info["grasp_reach"])
-            parts += [r.T @ (tp - p), (r.T @ trot)[:, :2].T]
+            _, tp, trot = _nearest_grasp(p, r, gp, gr, info["grasp_reach"], self._reward_keypoints)
+            parts += [r.T @ (tp - p), (r.T @ trot)[:, 1:].T]
         if cfg.obs_arm_joints:
             lo, hi = jnp.asarray(self.kin.lower), jnp.asarray(self.kin.upper)
             parts.append(2.0 * (data.qpos[self.kin.qpos_adr] - lo) / (hi - lo) - 1.0)

@@ -538,6 +538,7 @@ def test_plain_grasp_aims_at_the_stage_start_top_centre():
     # (the descending hand hides the top face later); z stays the live estimate
     sc = object.__new__(R.RobosuiteScene)
     sc.spec, sc.wrist, sc.grasp_xy = R.TASKS["PickPlaceCan"], None, np.array([0.61, -0.2])
+    sc.grasp_top = None
 
     class Step:
         target, condition = "can", "grasp"
@@ -546,6 +547,64 @@ def test_plain_grasp_aims_at_the_stage_start_top_centre():
     np.testing.assert_allclose(sc.extend_obs(Step, obs, [])["object_pos"], [0.61, -0.2, 0.05])
     sc.grasp_xy = None  # nothing measured: the live estimate
     np.testing.assert_allclose(sc.extend_obs(Step, obs, [])["object_pos"], obs["object_pos"])
+
+
+def _can_beside_one_pad(rise: float) -> tuple[np.ndarray, np.ndarray]:
+    """(whole can at rest [N, 3], what the cameras see of it held and risen `rise` m [M, 3]):
+    robosuite's can (r 3.3 cm, 8 cm tall, centre (0.6, -0.1, 0.04) at rest) under a
+    top-down hand (TCP 1 cm above its centre). Held, the palm hides its top face and the
+    fingers its part between the pads; the cameras see its side beside one pad only (hand
+    x < -1.9 cm): the PickPlaceCanBread trace (pads 0-4, one side 20-45, the other 0)."""
+    a, z = np.meshgrid(np.linspace(0, 2 * np.pi, 72, endpoint=False), np.linspace(0, 0.08, 9))
+    side = np.stack([0.6 + 0.033 * np.cos(a.ravel()), -0.1 + 0.033 * np.sin(a.ravel()),
+                     z.ravel()], 1)  # fmt: skip
+    rr, b = np.meshgrid(np.linspace(0, 0.03, 4), np.linspace(0, 2 * np.pi, 24, endpoint=False))
+    top = np.stack([0.6 + rr.ravel() * np.cos(b.ravel()), -0.1 + rr.ravel() * np.sin(b.ravel()),
+                    np.full(rr.size, 0.08)], 1)  # fmt: skip
+    can = np.concatenate([side, top])
+    seen = side[(side[:, 0] < 0.6 - 0.019) & (side[:, 2] < 0.075)] + [0.0, 0.0, rise]
+    return can, seen
+
+
+def test_plain_grasp_holds_a_lifted_can_seen_beside_one_pad():
+    g = S.GraspCondition()
+    hand_rot = np.diag([1.0, -1.0, -1.0])  # top-down: hand z is world -z, hand x world x
+    can, seen = _can_beside_one_pad(0.04)
+    hand_pos = np.array([0.6, -0.1, 0.04 + 0.01 + 0.097 + 0.04])  # TCP 1 cm over the centre
+    opening = 0.025  # fingers stopped on the can (robosuite: 2.5 cm per finger)
+    pads, left, right = g.cage_counts(seen, hand_pos, hand_rot, opening)
+    assert pads < g.min_points and min(left, right) == 0 and left + right >= 20
+    start_top = float(can[:, 2].max())  # 0.08
+    # the default condition misses it: not caged (one side), and the visible points' mean
+    # (no top face, lower side) rose less than the can did
+    assert not g.caged(seen, hand_pos, hand_rot, opening)
+    assert seen[:, 2].mean() - can[:, 2].mean() < 0.04 - 0.01
+    assert not g(can.mean(0), seen.mean(0), seen, hand_pos, hand_rot, opening)
+    assert R.plain_grasped(start_top, seen, hand_pos, hand_rot, opening)
+    # not lifted enough (its top 2 cm up) / fingers closed on nothing / beside the fingers
+    # (out of their slab) / beyond the pads' reach (`span`) / no points
+    _, low = _can_beside_one_pad(0.02)
+    assert not R.plain_grasped(start_top, low, hand_pos - [0, 0, 0.02], hand_rot, opening)
+    assert not R.plain_grasped(start_top, seen, hand_pos, hand_rot, 0.001)
+    assert not R.plain_grasped(start_top, seen + [0.0, 0.06, 0.0], hand_pos, hand_rot, opening)
+    assert not R.plain_grasped(start_top, seen - [0.05, 0.0, 0.0], hand_pos, hand_rot, opening)
+    assert not R.plain_grasped(start_top, seen[:0], hand_pos, hand_rot, opening)
+
+    # wired: a plain grasp stage of the scene measures the lift from its first look's top
+    sc = object.__new__(R.RobosuiteScene)
+    sc.spec, sc.wrist, sc.grasp_xy, sc.grasp_top = R.TASKS["PickPlaceCanBread"], None, None, None
+
+    class Step:
+        target, condition = "can", "grasp"
+
+    def obs(pts):
+        return {"object_pos": pts.mean(0), "object_points": pts, "hand": (hand_pos, hand_rot),
+                "opening": opening}  # fmt: skip
+
+    sc.extend_obs(Step, obs(can), [])  # the stage start
+    assert sc.grasp_top == start_top
+    assert sc.stage_done(Step, obs(seen), can.mean(0)) is True
+    assert sc.stage_done(Step, obs(low), can.mean(0)) is False
 
 
 @pytest.mark.parametrize("height,slow", [(0.156, True), (0.081, False)])  # cereal, can

@@ -44,6 +44,14 @@ class GraspCondition:
         the gap. One side only is an object beside the fingers."""
         if finger_opening < self.min_opening or len(obj_points) == 0:
             return False
+        pads, left, right = self.cage_counts(obj_points, hand_pos, hand_rot, finger_opening)
+        return pads >= self.min_points or min(left, right) >= self.min_points
+
+    def cage_counts(self, obj_points, hand_pos, hand_rot, finger_opening: float):
+        """(pads, left, right): how many object points [N, 3] (world) lie in the fingers'
+        slab (hand frame |y| <= opening + 5 mm, |z - cage_z| <= cage_half[1]) between the
+        pads (|x| <= cage_half[0]) and beside them on each side (cage_half[0] < |x| <=
+        span)."""
         local = (np.asarray(obj_points) - np.asarray(hand_pos)) @ np.asarray(hand_rot)
         slab = (np.abs(local[:, 1]) <= finger_opening + 0.005) & (
             np.abs(local[:, 2] - self.cage_z) <= self.cage_half[1]
@@ -52,7 +60,7 @@ class GraspCondition:
         pads = int((slab & (np.abs(x) <= self.cage_half[0])).sum())
         left = int((slab & (x < -self.cage_half[0]) & (x >= -self.span)).sum())
         right = int((slab & (x > self.cage_half[0]) & (x <= self.span)).sum())
-        return pads >= self.min_points or min(left, right) >= self.min_points
+        return pads, left, right
 
     def __call__(self, start_pos, obj_pos, obj_points, hand_pos, hand_rot, opening) -> bool:
         lifted = float(obj_pos[2] - start_pos[2]) >= self.lift

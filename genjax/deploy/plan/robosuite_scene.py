@@ -417,6 +417,30 @@ def handle_grasped(
     return int(inside.sum()) >= g.min_points
 
 
+def plain_grasped(start_top: float, obj_points, hand_pos, hand_rot, opening) -> bool:
+    """The grasp condition of a plain top-down grasp seen by robosuite's global cameras: the
+    top of the object's cloud [N, 3] (its highest point) risen by `GraspCondition.lift`
+    since the stage began (`start_top`, m), and the object caged: `GraspCondition.caged`, or,
+    with the fingers not closed on nothing, `min_points` of its points in the fingers' slab
+    between the pads or beside them on either side (within `span`). The palm and fingers
+    hide the held object's top and its part between the pads, so (i) its mean point sinks
+    up to 2 cm below where it rose to (its highest point, seen by the side views, tracks the
+    true rise within ~1 mm), and (ii) for some hand yaws the cameras see it beside one pad
+    only (a lifted can: 0-4 points between the pads, 20-45 beside one of them, none beside
+    the other; traced, PickPlaceCanBread). Lifted with the hand, an object beside one pad
+    in the slab goes up with the fingers: it is held."""
+    from envs_mjx.core import stages as S
+
+    g = S.GraspCondition()
+    if len(obj_points) == 0 or float(np.max(np.asarray(obj_points)[:, 2]) - start_top) < g.lift:
+        return False
+    if g.caged(obj_points, hand_pos, hand_rot, opening):
+        return True
+    if opening < g.min_opening:
+        return False
+    return sum(g.cage_counts(obj_points, hand_pos, hand_rot, opening)) >= g.min_points
+
+
 def peg_top(points: np.ndarray, face: float = 0.01) -> tuple[np.ndarray, float]:
     """(xy centre [2], top z) of a vertical peg's cloud [N, 3]: the mean of its top face (the
     face points within `face` m of the top; a side's visible-surface mean leans towards the
@@ -763,6 +787,7 @@ class RobosuiteScene:
         self._grasped: str | None = None  # target of the last grasp stage (a place's object)
         self._grasped_tall = False  # ... and whether it hangs from its top (`cfg.tall_held`)
         self.grasp_xy: np.ndarray | None = None  # a plain grasp's stage-start `top_centre`
+        self.grasp_top: float | None = None  # ... and its cloud's top at the stage start (m)
 
     # --------------------------------------------------------------- state
     def _set_state(self, hdr: dict) -> None:
@@ -796,6 +821,7 @@ class RobosuiteScene:
         self._rot_alts = []
         if step.condition == "grasp":
             self._grasped, self.grasp_xy, self._grasped_tall = step.target, None, False
+            self.grasp_top = None
         if self.spec.door and step.target == self.spec.door[0]:
             handle, panel = (P.object_cloud(frames, self.segmenter, lab, self.cloud)
                              for lab in self.spec.door)  # fmt: skip
@@ -923,6 +949,9 @@ class RobosuiteScene:
         plain = step.condition == "grasp" and step.target not in nuts and not door
         if plain and self.grasp_xy is not None:  # the top face's centre at the stage start
             out["object_pos"] = np.array([*self.grasp_xy, obs["object_pos"][2]])
+        if plain and self.grasp_top is None and len(obs["object_points"]):
+            # the first look of the stage (its start): the lift is measured from this top
+            self.grasp_top = float(obs["object_points"][:, 2].max())
         if self.wrist is not None:  # learned skills: the raw wrist frame of the stage's object,
             # rendered when the policy asks (its scripted phases need none)
             label = self._grasped if step.condition == "place" else step.target
@@ -960,9 +989,11 @@ class RobosuiteScene:
         return out
 
     def stage_done(self, step, obs: dict, start) -> bool | None:
-        """A place on a peg: the nut's cloud centre within 3 cm (xy, robosuite's `on_peg`
-        tolerance) of the peg's top-face centre and at least 3 cm below the peg's top (around
-        it, not on it), released (fingers opened past `released_opening`). None: the pipeline's default checks."""
+        """A plain grasp: `plain_grasped` (lifted by its cloud's top, caged also when seen
+        beside one pad only). A place on a peg: the nut's cloud centre within 3 cm (xy,
+        robosuite's `on_peg` tolerance) of the peg's top-face centre and at least 3 cm below
+        the peg's top (around it, not on it), released (fingers opened past
+        `released_opening`). None: the pipeline's default checks."""
         from envs_mjx.core import stages as S
 
         if self.spec.door and step.target == self.spec.door[0]:
@@ -970,6 +1001,9 @@ class RobosuiteScene:
         if step.condition == "grasp" and step.target in self.spec.nuts:
             return handle_grasped(start, obs["object_pos"], obs["object_points"], *obs["hand"],
                                   obs["opening"])  # fmt: skip
+        if step.condition == "grasp" and self.grasp_top is not None:
+            return plain_grasped(self.grasp_top, obs["object_points"], *obs["hand"],
+                                 obs["opening"])  # fmt: skip
         if step.condition == "place" and step.target in self.spec.pegs:
             if "nut_centre" not in obs:
                 return False

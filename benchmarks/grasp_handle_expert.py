@@ -62,7 +62,7 @@ def main() -> None:
     p.add_argument(
         "--aim", default="pose", choices=("pose", "reward"),
         help="expert: nearest scored pre-grasp by the full pose (default) or by the reward's "
-        "5-dof key-points",
+        "key-points (keypoint_dof)",
     )
     p.add_argument("--json", default="")
     a = p.parse_args()
@@ -108,10 +108,11 @@ def main() -> None:
 
     def expert(data, info, t):
         """Servo to the nearest pre-grasp by the full pose (pick's 4 key-points, which add the
-        approach axis) among those the reward scores. The reward's own 5-dof metric (blind to
-        turns about the finger axis) picks grasps whose approach needs turning: aimed by it,
-        this expert succeeded in 69.5 % of 256 door + bar worlds vs 93.0 % (128) by the full
-        pose (2026-12-23_grasp_handle_ppo_failures_cpu.json)."""
+        approach axis) among those the reward scores (`--aim reward`: by the reward's own
+        key-points). ManipGen's 5-dof metric (blind to turns about the finger axis) picks grasps
+        whose approach needs turning: aimed by it this expert succeeded in 69.5 % of 256 door +
+        bar worlds, by 6-dof key-points 89.8 %, by the full pose 92.6 %
+        (2026-12-23_grasp_handle_ppo_failures_cpu.json)."""
         pos, rot, _, _ = env._tcp(data)
         gp, gr = env._grasps_world(*env._handle_pose(data), env._handle_id(data))
         ee = pos + kp @ rot.T

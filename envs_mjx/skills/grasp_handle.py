@@ -263,7 +263,7 @@ class GraspHandleConfig(ArticulatedSkillConfig):
 def _reward_grasp_keypoint(
     tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w, reach=None, keypoints=_GRIPPER_KEYPOINTS
 ) -> jax.Array:
-    """Mean 5-dof key-point distance (m) from the gripper to the nearest pre-grasp pose.
+    """Mean key-point distance (m; 5-dof by default) from the gripper to the nearest pre-grasp.
 
     The parallel gripper is symmetric under a half turn about its approach axis, which swaps
     its +-0.5 key-points: both the gripper and its twin are scored (as if the pre-grasp set held

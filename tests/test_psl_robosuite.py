@@ -538,7 +538,7 @@ def test_plain_grasp_aims_at_the_stage_start_top_centre():
     # (the descending hand hides the top face later); z stays the live estimate
     sc = object.__new__(R.RobosuiteScene)
     sc.spec, sc.wrist, sc.grasp_xy = R.TASKS["PickPlaceCan"], None, np.array([0.61, -0.2])
-    sc.grasp_top = None
+    sc.grasp_top = None  # nothing measured: no lift bookkeeping
 
     class Step:
         target, condition = "can", "grasp"
@@ -580,31 +580,42 @@ def test_plain_grasp_holds_a_lifted_can_seen_beside_one_pad():
     assert not g.caged(seen, hand_pos, hand_rot, opening)
     assert seen[:, 2].mean() - can[:, 2].mean() < 0.04 - 0.01
     assert not g(can.mean(0), seen.mean(0), seen, hand_pos, hand_rot, opening)
-    assert R.plain_grasped(start_top, seen, hand_pos, hand_rot, opening)
-    # not lifted enough (its top 2 cm up) / fingers closed on nothing / beside the fingers
-    # (out of their slab) / beyond the pads' reach (`span`) / no points
+    assert R.plain_grasped(start_top, seen, hand_pos, hand_rot, opening, 0.04)
+    # not lifted enough (its top 2 cm up) / the hand not risen / fingers closed on nothing /
+    # beside the fingers (out of their slab) / beyond the pads' reach (`span`) / no points
     _, low = _can_beside_one_pad(0.02)
-    assert not R.plain_grasped(start_top, low, hand_pos - [0, 0, 0.02], hand_rot, opening)
-    assert not R.plain_grasped(start_top, seen, hand_pos, hand_rot, 0.001)
-    assert not R.plain_grasped(start_top, seen + [0.0, 0.06, 0.0], hand_pos, hand_rot, opening)
-    assert not R.plain_grasped(start_top, seen - [0.05, 0.0, 0.0], hand_pos, hand_rot, opening)
-    assert not R.plain_grasped(start_top, seen[:0], hand_pos, hand_rot, opening)
+    assert not R.plain_grasped(start_top, low, hand_pos - [0, 0, 0.02], hand_rot, opening, 0.02)
+    assert not R.plain_grasped(start_top, seen, hand_pos, hand_rot, opening, 0.0)
+    assert not R.plain_grasped(start_top, seen, hand_pos, hand_rot, 0.001, 0.04)
+    shifted = seen + [0.0, 0.06, 0.0]
+    assert not R.plain_grasped(start_top, shifted, hand_pos, hand_rot, opening, 0.04)
+    assert not R.plain_grasped(start_top, seen - [0.05, 0.0, 0.0], hand_pos, hand_rot, opening,
+                               0.04)  # fmt: skip
+    assert not R.plain_grasped(start_top, seen[:0], hand_pos, hand_rot, opening, 0.04)
 
-    # wired: a plain grasp stage of the scene measures the lift from its first look's top
+    # wired: a plain grasp stage measures the object's lift from the higher of the tops seen
+    # by `stage_rot` and at its first look, the hand's from its lowest TCP in the stage
     sc = object.__new__(R.RobosuiteScene)
-    sc.spec, sc.wrist, sc.grasp_xy, sc.grasp_top = R.TASKS["PickPlaceCanBread"], None, None, None
+    sc.spec, sc.wrist, sc.grasp_xy = R.TASKS["PickPlaceCanBread"], None, None
+    sc.grasp_top, sc.grasp_low = start_top - 0.01, None  # `stage_rot`: a top partly hidden
 
     class Step:
         target, condition = "can", "grasp"
 
-    def obs(pts):
+    def obs(pts, tcp_z):
         return {"object_pos": pts.mean(0), "object_points": pts, "hand": (hand_pos, hand_rot),
-                "opening": opening}  # fmt: skip
+                "opening": opening, "tcp": np.array([0.6, -0.1, tcp_z])}  # fmt: skip
 
-    sc.extend_obs(Step, obs(can), [])  # the stage start
+    sc.extend_obs(Step, obs(can, 0.12), [])  # the stage start: the hand at the pre-grasp
     assert sc.grasp_top == start_top
-    assert sc.stage_done(Step, obs(seen), can.mean(0)) is True
-    assert sc.stage_done(Step, obs(low), can.mean(0)) is False
+    sc.extend_obs(Step, obs(can, 0.05), [])  # the hand down on the can
+    assert sc.stage_done(Step, obs(seen, 0.09), can.mean(0)) is True
+    assert sc.stage_done(Step, obs(low, 0.07), can.mean(0)) is False
+    # a top that only looked 3 cm lower at the start, the hand still going down: no grasp
+    sc.grasp_top, sc.grasp_low = start_top - 0.04, None
+    sc.extend_obs(Step, obs(can - [0, 0, 0.04], 0.12), [])
+    sc.extend_obs(Step, obs(can, 0.1), [])
+    assert sc.stage_done(Step, obs(can, 0.1), can.mean(0)) is False
 
 
 @pytest.mark.parametrize("height,slow", [(0.156, True), (0.081, False)])  # cereal, can

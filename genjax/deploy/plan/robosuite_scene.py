@@ -417,22 +417,28 @@ def handle_grasped(
     return int(inside.sum()) >= g.min_points
 
 
-def plain_grasped(start_top: float, obj_points, hand_pos, hand_rot, opening) -> bool:
+def plain_grasped(start_top: float, obj_points, hand_pos, hand_rot, opening,
+                  hand_rise: float) -> bool:  # fmt: skip
     """The grasp condition of a plain top-down grasp seen by robosuite's global cameras: the
     top of the object's cloud [N, 3] (its highest point) risen by `GraspCondition.lift`
-    since the stage began (`start_top`, m), and the object caged: `GraspCondition.caged`, or,
+    since the stage began (`start_top`, m) and the hand too (`hand_rise`: m the TCP rose
+    from its lowest point in the stage), and the object caged: `GraspCondition.caged`, or,
     with the fingers not closed on nothing, `min_points` of its points in the fingers' slab
     between the pads or beside them on either side (within `span`). The palm and fingers
     hide the held object's top and its part between the pads, so (i) its mean point sinks
     up to 2 cm below where it rose to (its highest point, seen by the side views, tracks the
-    true rise within ~1 mm), and (ii) for some hand yaws the cameras see it beside one pad
-    only (a lifted can: 0-4 points between the pads, 20-45 beside one of them, none beside
-    the other; traced, PickPlaceCanBread). Lifted with the hand, an object beside one pad
-    in the slab goes up with the fingers: it is held."""
+    true rise within ~2 mm on average), and (ii) for some hand yaws the cameras see it beside
+    one pad only (a lifted can: 0-4 points between the pads, 20-45 beside one of them, none
+    beside the other; traced, PickPlaceCanBread). Risen with the rising hand, an object
+    beside one pad in the slab goes up with the fingers: it is held. The hand's rise keeps a
+    top that only looked lower at the stage start from passing for a lift (a 6-step 'grasp'
+    with the hand still on its way down)."""
     from envs_mjx.core import stages as S
 
     g = S.GraspCondition()
-    if len(obj_points) == 0 or float(np.max(np.asarray(obj_points)[:, 2]) - start_top) < g.lift:
+    if len(obj_points) == 0 or hand_rise < g.lift:
+        return False
+    if float(np.max(np.asarray(obj_points)[:, 2]) - start_top) < g.lift:
         return False
     if g.caged(obj_points, hand_pos, hand_rot, opening):
         return True
@@ -788,6 +794,7 @@ class RobosuiteScene:
         self._grasped_tall = False  # ... and whether it hangs from its top (`cfg.tall_held`)
         self.grasp_xy: np.ndarray | None = None  # a plain grasp's stage-start `top_centre`
         self.grasp_top: float | None = None  # ... and its cloud's top at the stage start (m)
+        self.grasp_low: float | None = None  # ... and the TCP's lowest z in the stage (m)
 
     # --------------------------------------------------------------- state
     def _set_state(self, hdr: dict) -> None:
@@ -821,7 +828,7 @@ class RobosuiteScene:
         self._rot_alts = []
         if step.condition == "grasp":
             self._grasped, self.grasp_xy, self._grasped_tall = step.target, None, False
-            self.grasp_top = None
+            self.grasp_top = self.grasp_low = None
         if self.spec.door and step.target == self.spec.door[0]:
             handle, panel = (P.object_cloud(frames, self.segmenter, lab, self.cloud)
                              for lab in self.spec.door)  # fmt: skip
@@ -842,6 +849,7 @@ class RobosuiteScene:
             elif len(pts):
                 self._grasped_tall = float(np.ptp(pts[:, 2])) > self.cfg.tall_held
                 self.grasp_xy = top_centre(pts)  # the arm elsewhere: the top face in view
+                self.grasp_top = float(pts[:, 2].max())
                 yaw = grasp_yaw(pts, self.down_rot[:, 1])
                 self.hold_rot = rot_z(yaw) @ self.down_rot
                 self._rot_alts = [rot_z(y) @ self.down_rot
@@ -949,9 +957,13 @@ class RobosuiteScene:
         plain = step.condition == "grasp" and step.target not in nuts and not door
         if plain and self.grasp_xy is not None:  # the top face's centre at the stage start
             out["object_pos"] = np.array([*self.grasp_xy, obs["object_pos"][2]])
-        if plain and self.grasp_top is None and len(obs["object_points"]):
-            # the first look of the stage (its start): the lift is measured from this top
-            self.grasp_top = float(obs["object_points"][:, 2].max())
+        if plain and self.grasp_top is not None:
+            pts, z = obs["object_points"], float(obs["tcp"][2])
+            if self.grasp_low is None and len(pts):  # the stage's first look (its start):
+                # the lift is measured from the higher of this top and the one seen with
+                # the arm elsewhere (the hand over the object may hide its top)
+                self.grasp_top = max(self.grasp_top, float(pts[:, 2].max()))
+            self.grasp_low = z if self.grasp_low is None else min(self.grasp_low, z)
         if self.wrist is not None:  # learned skills: the raw wrist frame of the stage's object,
             # rendered when the policy asks (its scripted phases need none)
             label = self._grasped if step.condition == "place" else step.target
@@ -1001,9 +1013,10 @@ class RobosuiteScene:
         if step.condition == "grasp" and step.target in self.spec.nuts:
             return handle_grasped(start, obs["object_pos"], obs["object_points"], *obs["hand"],
                                   obs["opening"])  # fmt: skip
-        if step.condition == "grasp" and self.grasp_top is not None:
+        if step.condition == "grasp" and self.grasp_low is not None:
+            rise = float(obs["tcp"][2]) - self.grasp_low
             return plain_grasped(self.grasp_top, obs["object_points"], *obs["hand"],
-                                 obs["opening"])  # fmt: skip
+                                 obs["opening"], rise)  # fmt: skip
         if step.condition == "place" and step.target in self.spec.pegs:
             if "nut_centre" not in obs:
                 return False

@@ -104,7 +104,7 @@ def main() -> None:
         env, env.episode_length, 1, env.randomization_fn(), num_worlds=a.worlds
     )
 
-    kp = jnp.asarray(_POSE_KEYPOINTS)
+    aim_kp = env._reward_keypoints if a.aim == "reward" else _POSE_KEYPOINTS
 
     def expert(data, info, t):
         """Servo to the nearest pre-grasp by the full pose (pick's 4 key-points, which add the
@@ -115,19 +115,7 @@ def main() -> None:
         (2026-12-23_grasp_handle_ppo_failures_cpu.json)."""
         pos, rot, _, _ = env._tcp(data)
         gp, gr = env._grasps_world(*env._handle_pose(data), env._handle_id(data))
-        ee = pos + kp @ rot.T
-        flip = jnp.array([-1.0, -1.0, 1.0])  # the half-turn twin: the reward scores both
-        gp, gr = jnp.concatenate([gp, gp]), jnp.concatenate([gr, gr * flip])
-        reach = info["grasp_reach"].T.reshape(-1)  # the ones the reward scores (reach_grasps)
-        reach = reach | ~jnp.any(reach)
-        gk = gp[:, None, :] + jnp.einsum("gij,kj->gki", gr, kp)
-        dist = jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1)
-        i = jnp.argmin(jnp.where(reach, dist, jnp.inf))
-        g_pos, g_rot = gp[i], gr[i]
-        if a.aim == "reward":
-            half = len(gp) // 2  # the grasps without their twins (_nearest_grasp adds them)
-            _, g_pos, g_rot = _nearest_grasp(pos, rot, gp[:half], gr[:half], info["grasp_reach"],
-                                             env._reward_keypoints)  # fmt: skip
+        _, g_pos, g_rot = _nearest_grasp(pos, rot, gp, gr, info["grasp_reach"], aim_kp)
         goal = jnp.where(t < 50, g_pos - a.back * g_rot[:, 2], g_pos)
         a_pos = jnp.clip((goal - pos) / cfg.pos_action_scale, -1, 1)
         a_rot = jnp.clip(mat_to_axis_angle(g_rot @ rot.T) / cfg.rot_action_scale, -1, 1)

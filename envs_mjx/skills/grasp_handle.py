@@ -897,14 +897,23 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         )(gp, rots)
         return err < self.config.init_ik_tolerance
 
-    def _reward_terms(self, data, info, tcp_pos, tcp_rot):
+    def _nearest(self, data, info, tcp_pos, tcp_rot):
+        """The reward's nearest scored pre-grasp: (key-point distance, world pos [3], rot [3, 3]),
+        `_nearest_grasp` over this world's handle grasps (searched once per step: the reward
+        term and the optional `obs_grasp_target` share it)."""
         hp, hr = self._handle_pose(data)
         gp, gr = self._grasps_world(hp, hr, self._handle_id(data))
+        return _nearest_grasp(
+            tcp_pos, tcp_rot, gp, gr, info["grasp_reach"], self._reward_keypoints
+        )
+
+    def _reward_terms(self, data, info, tcp_pos, tcp_rot, nearest=None):
+        _, hr = self._handle_pose(data)
+        if nearest is None:
+            nearest = self._nearest(data, info, tcp_pos, tcp_rot)
         span = jnp.maximum(self._joint_range()[1] - self._joint_range()[0], 1e-6)
         return {
-            "grasp_keypoint": _reward_grasp_keypoint(
-                tcp_pos, tcp_rot, gp, gr, info["grasp_reach"], self._reward_keypoints
-            ),
+            "grasp_keypoint": nearest[0],
             "gripper_direction": -(hr.T @ tcp_rot[:, 2])[0],
             "ee_height_change": jnp.abs(tcp_pos[2] - info["prev_z"]),
             "joint_change": jnp.abs(self._joint(data) - info["prev_q"]) / span,
@@ -922,7 +931,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         )
         return dense - s[1] * terms["ee_height_change"] - s[2] * terms["joint_change"]
 
-    def _obs(self, data, info, terms, last, tcp):
+    def _obs(self, data, info, terms, last, tcp, nearest=None):
         cfg = self.config
         parts = self._obs_common(data, tcp)
         parts += [
@@ -931,8 +940,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         ]
         if cfg.obs_grasp_target:
             p, r = tcp[0], tcp[1]
-            gp, gr = self._grasps_world(*self._handle_pose(data), self._handle_id(data))
-            _, tp, trot = _nearest_grasp(p, r, gp, gr, info["grasp_reach"], self._reward_keypoints)
+            _, tp, trot = self._nearest(data, info, p, r) if nearest is None else nearest
             parts += [r.T @ (tp - p), (r.T @ trot)[:, 1:].T]
         if cfg.obs_arm_joints:
             lo, hi = jnp.asarray(self.kin.lower), jnp.asarray(self.kin.upper)
@@ -945,13 +953,14 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         tp, tr = delta_pose_target(p, r, action, cfg.pos_action_scale, cfg.rot_action_scale)
         data = self._physics(state.data, tp, tr, FINGER_MAX)
         tcp = self._tcp(data)
-        terms = self._reward_terms(data, state.info, tcp[0], tcp[1])
+        nearest = self._nearest(data, state.info, tcp[0], tcp[1])
+        terms = self._reward_terms(data, state.info, tcp[0], tcp[1], nearest)
         reward = self._reward(terms)
         t = state.info["t"] + 1
         last = t >= cfg.episode_length
         info = {**state.info, "t": t, "prev_q": self._joint(data), "prev_z": tcp[0][2]}
         metrics = {**{f"reward/{k}": v for k, v in terms.items()}, "success": jnp.zeros(())}
-        obs = self._obs(data, state.info, terms, last.astype(jnp.float32), tcp)
+        obs = self._obs(data, state.info, terms, last.astype(jnp.float32), tcp, nearest)
         obs, reward, metrics, diverged = self._guard(data, obs, reward, metrics)
         info = {**info, "terminal_pending": last & ~diverged}
         done = (last | diverged).astype(jnp.float32)

@@ -372,9 +372,12 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
         summary.update(policy="best", policy_env_steps=b["env_steps"])
         summary.update({k: float(v) for k, v in b.items() if k.startswith("eval/")})
         summary.update({"last/" + k: v for k, v in ev.items()})
+        summary.update({k: float(v) for k, v in b.items() if k.startswith("rescored/")})
         print(
             f"[genjax] exporting the best evaluation's policy ({b['env_steps']:.0f} steps): "
-            f"success_rate={b.get('eval/success_rate', float('nan')):.3f}",
+            f"success_rate={b.get('eval/success_rate', float('nan')):.3f}, "
+            f"{b.get('rescored/eval/success_rate', float('nan')):.3f} on fresh held-out "
+            "episodes",
             flush=True,
         )
     atomic.write_json(os.path.join(args.out, "eval.json"), summary)

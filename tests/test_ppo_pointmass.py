@@ -163,6 +163,10 @@ def test_keep_best_returns_the_best_evaluations_policy():
     last = evaluate(ev_env, result.make_policy((result.state.obs_stats,
                                                 result.state.params["policy"]), True), 256, key)  # fmt: skip
     assert got["eval/success_rate"] > last["eval/success_rate"] + 0.05, (got, last)
+    # ...and it is scored again on fresh episodes (its selecting score is the best of 12).
+    b = result.best_metrics
+    assert b["rescored/eval/num_episodes"] == 256
+    assert abs(b["rescored/eval/success_rate"] - got["eval/success_rate"]) < 0.15, (b, got)
     # keep_best off: the last policy, no best metrics.
     off = train(env, dataclasses.replace(config, keep_best=False))
     assert off.best_metrics is None

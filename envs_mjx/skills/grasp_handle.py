@@ -903,9 +903,7 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         term and the optional `obs_grasp_target` share it)."""
         hp, hr = self._handle_pose(data)
         gp, gr = self._grasps_world(hp, hr, self._handle_id(data))
-        return _nearest_grasp(
-            tcp_pos, tcp_rot, gp, gr, info["grasp_reach"], self._reward_keypoints
-        )
+        return _nearest_grasp(tcp_pos, tcp_rot, gp, gr, info["grasp_reach"], self._reward_keypoints)
 
     def _reward_terms(self, data, info, tcp_pos, tcp_rot, nearest=None):
         _, hr = self._handle_pose(data)

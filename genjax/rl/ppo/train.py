@@ -209,6 +209,11 @@ class TrainState:
     update_step: jax.Array
 
 
+#: `fold_in` data of the evaluation key that re-scores the best policy (`keep_best`): past
+#: any update count, so those episodes differ from every periodic evaluation's.
+RESCORE_FOLD = 2**31 - 1
+
+
 class TrainResult(NamedTuple):
     """What `train` returns.
 
@@ -216,7 +221,9 @@ class TrainResult(NamedTuple):
     policy_variables) for it: the best evaluation's with `keep_best`, else the last;
     `metrics` are the last logged metrics (plus `eval/*` of the final evaluation);
     `best_metrics` the logged metrics of the update whose policy `params` holds when that is
-    not the last (else None); `networks` and `state` (the last) give everything else.
+    not the last (else None), plus `rescored/eval/*`: that policy evaluated again on fresh
+    held-out episodes (its selecting evaluation is optimistic); `networks` and `state` (the
+    last) give everything else.
     """
 
     make_policy: Callable[..., PolicyFn]
@@ -675,7 +682,13 @@ def train(
     params, best_metrics = (ts.obs_stats, ts.params["policy"]), None
     if best is not None and best[2]["update"] != metrics.get("update"):
         params = jax.tree.map(jnp.asarray, best[1])
-        best_metrics = best[2]
+        best_metrics = dict(best[2])
+        # The evaluation that picked this policy is the best of several noisy ones (an
+        # optimistic score): score it again on episodes no evaluation of the run has used.
+        rescored = evaluator(params, jax.random.fold_in(k_eval, RESCORE_FOLD))
+        best_metrics.update(
+            {"rescored/" + k: float(v) for k, v in jax.device_get(rescored).items()}
+        )
     return TrainResult(
         make_policy=networks.make_inference_fn,
         params=params,

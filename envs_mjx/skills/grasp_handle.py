@@ -905,10 +905,9 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         gp, gr = self._grasps_world(hp, hr, self._handle_id(data))
         return _nearest_grasp(tcp_pos, tcp_rot, gp, gr, info["grasp_reach"], self._reward_keypoints)
 
-    def _reward_terms(self, data, info, tcp_pos, tcp_rot, nearest=None):
+    def _reward_terms(self, data, info, tcp_pos, tcp_rot, nearest):
+        """Named reward terms; `nearest` = `self._nearest(...)` of this step."""
         _, hr = self._handle_pose(data)
-        if nearest is None:
-            nearest = self._nearest(data, info, tcp_pos, tcp_rot)
         span = jnp.maximum(self._joint_range()[1] - self._joint_range()[0], 1e-6)
         return {
             "grasp_keypoint": nearest[0],

@@ -440,10 +440,9 @@ def plain_grasped(start_top: float, obj_points, hand_pos, hand_rot, opening,
         return False
     if float(np.max(np.asarray(obj_points)[:, 2]) - start_top) < g.lift:
         return False
-    if g.caged(obj_points, hand_pos, hand_rot, opening):
-        return True
     if opening < g.min_opening:
         return False
+    # `caged` (pads, or both sides) or one side only: all three counts together suffice
     return sum(g.cage_counts(obj_points, hand_pos, hand_rot, opening)) >= g.min_points
 
 

@@ -505,6 +505,11 @@ def train(
     history: list[dict] = []
     metrics: dict = {}
     t0 = time.perf_counter()
+    # the evaluation compiles now, inside the wall-clock budget (`max_seconds` counts
+    # compile): compiled at its first use it can fall past the budget's end (the 2026-12-24
+    # K ablation lost its only, final evaluation that way)
+    k_held = jax.random.fold_in(k_eval, 0)  # the same held-out keys each time
+    evaluate = d.evaluate.lower(ts.params, k_held).compile()
     for it in range(start, config.iterations):
         ts, buf, m = d.iterate(ts, buf)
         metrics = {k: float(v) for k, v in jax.device_get(m).items()}
@@ -514,9 +519,7 @@ def train(
         out_of_time = bool(config.max_seconds) and metrics["time/wall_s"] >= config.max_seconds
         last = it + 1 == config.iterations or out_of_time
         if (config.eval_every and (it + 1) % config.eval_every == 0) or last:
-            ev = d.evaluate(
-                ts.params, jax.random.fold_in(k_eval, 0)
-            )  # same held-out keys each time
+            ev = evaluate(ts.params, k_held)
             metrics.update({k: float(v) for k, v in jax.device_get(ev).items()})
         history.append({"iteration": it + 1, **metrics})
         if progress_fn is not None:

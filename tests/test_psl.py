@@ -246,6 +246,74 @@ def test_two_stage_pick_place_episode_on_cpu():
         assert all(s.steps < stages.STAGE_TIMEOUT for s in r.stages), r
 
 
+def _occluding(monkeypatch, pipe, scene):
+    """`pipe`'s sequencer misses the red cube in its next `hide['n']` looks (returned;
+    each reach sets it to 3: the first three looks after the arm arrives)."""
+    seq, hide = pipe.sequencer, {"n": 0}
+    estimate, track = seq.estimate, scene.track
+
+    def occluded(frames, label):
+        if label == "red cube" and hide["n"] > 0:
+            hide["n"] -= 1
+            raise LookupError(f"{label!r} not visible in any view")
+        return estimate(frames, label)
+
+    def track_then_hide(path):
+        track(path)
+        hide["n"] = 3
+
+    monkeypatch.setattr(seq, "estimate", occluded)
+    monkeypatch.setattr(scene, "track", track_then_hide)
+    return hide
+
+
+def test_look_falls_back_on_the_last_sighting(monkeypatch):
+    """An object out of every view (the arriving hand hides it) is looked up in its last
+    sighting of the stage: where it lay while not held, moved with the hand once held.
+    Never seen in the stage: LookupError."""
+    from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
+
+    scene = TabletopScene()
+    pipe = PSLPipeline(scene)
+    hide = _occluding(monkeypatch, pipe, scene)
+    # the held object's points follow the hand: a quarter turn about z and a 10 cm move
+    pts = np.array([[0.5, 0.0, 0.1], [0.52, 0.01, 0.1]])
+    hand0 = (np.array([0.5, 0.0, 0.15]), np.eye(3))
+    rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    hand1 = (np.array([0.6, 0.0, 0.15]), rz)
+    pipe.held, pipe._seen, pipe._stale = "red cube", {"red cube": (pts, hand0, True)}, 0
+    hide["n"] = 1
+    mean, got = pipe._look(scene.frames(), "red cube", hand1)
+    np.testing.assert_allclose(got, [[0.6, 0.0, 0.1], [0.59, 0.02, 0.1]], atol=1e-12)
+    np.testing.assert_allclose(mean, got.mean(0))
+    pipe._seen = {"red cube": (pts, hand0, False)}  # not held: where it lay
+    hide["n"] = 1
+    np.testing.assert_allclose(pipe._look(scene.frames(), "red cube", hand1)[1], pts)
+    assert pipe._stale == 2
+    pipe._seen, hide["n"] = {}, 1
+    with pytest.raises(LookupError):
+        pipe._look(scene.frames(), "red cube", hand1)
+    pipe.held = None  # seen: the sighting is stored (not held, the hand pose of the look)
+    pos, pts_seen = pipe._look(scene.frames(), "red cube", hand1)
+    assert pipe._seen["red cube"][2] is False and pipe._seen["red cube"][1] is hand1
+    np.testing.assert_allclose(pos, pts_seen.mean(0))
+
+
+@pytest.mark.slow
+def test_an_occluded_object_does_not_end_its_stage(monkeypatch):
+    """The cube unseen in the first three looks after each reach (grasp: where it lay;
+    place: held, carried with the hand): both stages go on instead of ending 'lost' with
+    no step, and the episode succeeds."""
+    from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
+
+    scene = TabletopScene()
+    pipe = PSLPipeline(scene)
+    _occluding(monkeypatch, pipe, scene)
+    r = pipe.run_episode(0)
+    assert r.success and r.stages_completed == 2, r
+    assert [s.stale_looks for s in r.stages] == [3, 3] and not any(s.lost for s in r.stages)
+
+
 def test_reach_falls_back_to_an_alternative_rotation():
     """A stage rotation whose goal our IK cannot reach (fingers pointing up) is replaced by
     the first valid alternative (top-down), which is planned to and reported in

@@ -314,6 +314,10 @@ class StageReport:
     reach_status: str
     steps: int
     completed: bool
+    #: looks at the stage's object that fell back on its last sighting (`PSLPipeline._look`)
+    stale_looks: int = 0
+    #: the stage ended because its object was out of every view with no earlier sighting
+    lost: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -371,6 +375,9 @@ class PSLPipeline:
         self.regions = tuple(getattr(scene, "REGIONS", ()))
         self.held: str | None = None
         self._target = None  # last seen (pos, points) of the stage's place target
+        #: per stage: label -> (points [N, 3], hand pose, carried) of its last sighting
+        self._seen: dict[str, tuple] = {}
+        self._stale = 0  # looks this stage that used `_seen`
 
     def _fk(self, q):
         from genjax.planning.collision import default_kinematics
@@ -378,11 +385,32 @@ class PSLPipeline:
         p, r = default_kinematics().fk(np.asarray(q, np.float32))
         return np.asarray(p), np.asarray(r)
 
+    def _look(self, frames, label: str, hand) -> tuple[np.ndarray, np.ndarray]:
+        """(mean [3], points [N, 3]) of `label` in `frames`. When no camera sees it (the
+        arriving hand hides a small object below it from every global view: PickPlaceCanBread
+        episode 42's can after an exact reach), its last sighting in this stage stands in:
+        where it lay, or, for the held object (`self.held`), moved along with the hand since.
+        A stale look of an object not held never rises (no grasp completes on it), and a
+        carried one stays where the hand holds it. LookupError when the object was not seen
+        in the stage at all."""
+        try:
+            pos, pts = self.sequencer.estimate(frames, label)
+        except LookupError:
+            if label not in self._seen:
+                raise
+            pts, (p0, r0), carried = self._seen[label]
+            if carried:  # the hand's motion since: p' = R R0^T (p - p0) + p_hand
+                pts = (pts - p0) @ r0 @ np.asarray(hand[1]).T + np.asarray(hand[0])
+            self._stale += 1
+            return pts.mean(0), pts
+        self._seen[label] = (pts, hand, label == self.held)
+        return pos, pts
+
     def _obs(self, frames, step) -> dict:
         sc = self.scene
         label = self.held if step.condition == "place" else step.target
-        pos, pts = self.sequencer.estimate(frames, label)
         hand = sc.hand_pose()
+        pos, pts = self._look(frames, label, hand)
         obs = dict(tcp=sc.tcp(), object_pos=pos, object_points=pts, hand=hand,
                    opening=sc.finger_opening, object_half=sc.object_half(label, pts))  # fmt: skip
         if step.condition == "place":
@@ -421,6 +449,11 @@ class PSLPipeline:
         for i, step in enumerate(self.plan.steps):
             frames = sc.frames()
             hand = sc.hand_pose()
+            self._seen, self._stale = {}, 0
+            try:  # the stage's object as seen before the reach (`_look`'s fallback)
+                self._look(frames, self.held if step.condition == "place" else step.target, hand)
+            except LookupError:
+                pass  # out of view now: the reach below reports it
             noise = pose_noise(seed, i, self.noise)
             # a scene may choose the stage's TCP rotation (e.g. a yawed top-down grasp)
             rot = sc.stage_rot(step, frames) if hasattr(sc, "stage_rot") else None
@@ -497,7 +530,7 @@ class PSLPipeline:
                 except LookupError:
                     done = False
             reports.append(StageReport(step.target, step.condition, reach.status,
-                                       clock.steps, done))  # fmt: skip
+                                       clock.steps, done, self._stale, lost))  # fmt: skip
             log.info("PSL stage %s: %s", step, reports[-1])
             if not done:
                 break

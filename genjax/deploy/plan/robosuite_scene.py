@@ -1198,7 +1198,9 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
         "episodes_per_minute": 60.0 * episodes / max(seconds, 1e-9),
         "episodes_detail": [{"success": bool(r.success), "stages_completed": int(r.stages_completed),
                              "reach": [s.reach_status for s in r.stages],
-                             "steps": [s.steps for s in r.stages]} for r in reports],
+                             "steps": [s.steps for s in r.stages],
+                             "stale_looks": [s.stale_looks for s in r.stages],
+                             "lost": [s.lost for s in r.stages]} for r in reports],
     }  # fmt: skip
     if loaded is not None:  # per executed skill: student steps, first-frame mask, depth range
         from genjax.deploy.plan.learned_skills import stats_ms

@@ -51,7 +51,11 @@ class DaggerConfig:
         128, doc="parallel worlds per object group (one compiled batch each)", low=1
     )
     trajectories_per_object: int = field(
-        32, doc="B: trajectories collected per object; buffer = K x B trajectories", low=1
+        32,
+        doc="B: the buffer's unit in trajectories (buffer = K x B). Each iteration collects "
+        "envs_per_group trajectories per object group, so K counts kept collections only when "
+        "B = envs_per_group x groups (benchmarks/dagger_k_ablation.sh)",
+        low=1,
     )
     buffer_k: int = field(100, doc="K: the buffer holds the last K x B trajectories (FIFO)", low=1)
     episode_length: int = field(

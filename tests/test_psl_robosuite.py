@@ -203,6 +203,28 @@ def test_cli_rejects_unknown_task_and_unwired_skills(capsys):
     with pytest.raises(SystemExit):  # refused before any peer starts
         main(["--task", "robosuite:Lift", "--skills", "/nonexistent/skills"])
     assert "scripted" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--task", "robosuite:Lift", "--camera-size", "8"])
+    assert "--camera-size: 8 pixels" in capsys.readouterr().err
+
+
+def test_run_renders_the_global_cameras_at_camera_size(monkeypatch):
+    """`run(..., camera_size=N)` (`genjax psl --camera-size N`) builds the scene with N x N
+    global camera images; 0 keeps `RobosuiteSceneConfig.image`."""
+    seen = []
+
+    class Built(Exception):
+        pass
+
+    def fake_scene(task, seed=0, cfg=None, video=None):
+        seen.append(cfg.image)
+        raise Built
+
+    monkeypatch.setattr(R, "RobosuiteScene", fake_scene)
+    for size in (256, 0):
+        with pytest.raises(Built):
+            R.run("Lift", episodes=1, camera_size=size)
+    assert seen == [(256, 256), R.RobosuiteSceneConfig().image]
 
 
 # ------------------------------------------------------------------------ NutAssembly

@@ -37,7 +37,11 @@ def main(argv: list[str]) -> int:
     p.add_argument("--noise", type=float, default=0.0, help="target pose noise std (m)")
     p.add_argument("--video", default=None, help="mp4 of the first episode (robosuite)")
     p.add_argument("--json", default=None, help="also write the JSON summary here")
+    p.add_argument("--camera-size", type=int, default=0, metavar="PIXELS",
+                   help="robosuite: global camera images PIXELS square (0 = the scene's 128)")  # fmt: skip
     a = p.parse_args(argv)
+    if a.camera_size < 0 or 0 < a.camera_size < 16:
+        p.error(f"--camera-size: {a.camera_size} pixels (0 for the default, or at least 16)")
     from genjax.deploy.plan.llm import plan_task
 
     if a.show_plan:
@@ -55,7 +59,8 @@ def main(argv: list[str]) -> int:
             p.error(f"--task {a.task!r}: robosuite tasks with a PSL mapping: {sorted(R.TASKS)}")
         try:
             out = R.run(name, a.episodes, a.seed, a.noise, a.skills, a.video, a.backend,
-                        log=lambda m: print(m, file=sys.stderr))  # fmt: skip
+                        log=lambda m: print(m, file=sys.stderr),
+                        camera_size=a.camera_size)  # fmt: skip
         except (NotImplementedError, ConfigError) as e:
             p.error(str(e))
         text = json.dumps(out)

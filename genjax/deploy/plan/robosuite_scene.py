@@ -1149,9 +1149,12 @@ def pipeline(scene: RobosuiteScene, policy, backend: str = "cached", noise: floa
 
 
 def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str = "scripted",
-        video: str | None = None, backend: str = "cached", log=None) -> dict:  # fmt: skip
+        video: str | None = None, backend: str = "cached", log=None,
+        camera_size: int = 0) -> dict:  # fmt: skip
     """`episodes` PSL episodes of robosuite:`task` (sequentially, one peer process); returns
-    the JSON-able summary `genjax psl` prints."""
+    the JSON-able summary `genjax psl` prints. `camera_size` > 0: the global cameras render
+    that many pixels square instead of `RobosuiteSceneConfig.image` (the stage checks' point
+    counts were tuned at 128)."""
     import time
 
     from genjax.deploy.replay import _VideoWriter
@@ -1161,7 +1164,10 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
         from genjax.deploy.plan import learned_skills as L
 
         loaded = L.load_skills(skills, L.task_skills(TASKS[task], backend))
-    scene = RobosuiteScene(task, seed=seed, video=(240, 320) if video else None)
+    cfg = RobosuiteSceneConfig()
+    if camera_size:
+        cfg = dataclasses.replace(cfg, image=(int(camera_size), int(camera_size)))
+    scene = RobosuiteScene(task, seed=seed, cfg=cfg, video=(240, 320) if video else None)
     try:
         if loaded is None:
             policy = scripted_policy(task)
@@ -1191,6 +1197,7 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
         scene.close()
     out = {
         "task": f"robosuite:{task}", "episodes": episodes, "seed": seed, "noise_sigma": noise,
+        "camera_size": list(cfg.image),
         "local_policy": label,
         "success_rate": sum(r.success for r in reports) / len(reports),
         "avg_stages_completed": sum(int(r.stages_completed) for r in reports) / len(reports),

@@ -247,13 +247,13 @@ def test_two_stage_pick_place_episode_on_cpu():
 
 
 def _occluding(monkeypatch, pipe, scene):
-    """`pipe`'s sequencer misses the red cube in its next `hide['n']` looks (returned;
-    each reach sets it to 3: the first three looks after the arm arrives)."""
-    seq, hide = pipe.sequencer, {"n": 0}
+    """`pipe`'s sequencer misses `hide['label']` (the red cube) in its next `hide['n']`
+    looks (returned; each reach sets n to 3: the first three looks after the arm arrives)."""
+    seq, hide = pipe.sequencer, {"n": 0, "label": "red cube"}
     estimate, track = seq.estimate, scene.track
 
     def occluded(frames, label):
-        if label == "red cube" and hide["n"] > 0:
+        if label == hide["label"] and hide["n"] > 0:
             hide["n"] -= 1
             raise LookupError(f"{label!r} not visible in any view")
         return estimate(frames, label)
@@ -297,6 +297,20 @@ def test_look_falls_back_on_the_last_sighting(monkeypatch):
     pos, pts_seen = pipe._look(scene.frames(), "red cube", hand1)
     assert pipe._seen["red cube"][2] is False and pipe._seen["red cube"][1] is hand1
     np.testing.assert_allclose(pos, pts_seen.mean(0))
+    # a place's (static) target hidden by the arriving arm: its last sighting, in place
+    from genjax.deploy.plan.plans import PlanStep
+
+    place, frames = PlanStep("green plate", "place"), scene.frames()
+    pipe.held, pipe._seen, pipe._stale = "red cube", {}, 0
+    seen = pipe._obs(frames, place)
+    hide.update(label="green plate", n=1)
+    hidden = pipe._obs(frames, place)
+    np.testing.assert_allclose(hidden["target_points"], seen["target_points"])
+    assert hidden["target_top"] == seen["target_top"] and pipe._stale == 1
+    pipe._seen.pop("green plate")
+    hide["n"] = 1
+    with pytest.raises(LookupError):  # never seen in the stage
+        pipe._obs(frames, place)
 
 
 @pytest.mark.slow

@@ -314,7 +314,8 @@ class StageReport:
     reach_status: str
     steps: int
     completed: bool
-    #: looks at the stage's object that fell back on its last sighting (`PSLPipeline._look`)
+    #: looks at the stage's object or place target that fell back on its last sighting
+    #: (`PSLPipeline._look`)
     stale_looks: int = 0
     #: the stage ended because its object was out of every view with no earlier sighting
     lost: bool = False
@@ -374,8 +375,8 @@ class PSLPipeline:
         self.in_region = S.InRegionCondition()
         self.regions = tuple(getattr(scene, "REGIONS", ()))
         self.held: str | None = None
-        self._target = None  # last seen (pos, points) of the stage's place target
-        #: per stage: label -> (points [N, 3], hand pose, carried) of its last sighting
+        #: per stage: label -> (points [N, 3], hand pose, carried) of its last sighting (the
+        #: stage's object from before the reach on, a place target from after it)
         self._seen: dict[str, tuple] = {}
         self._stale = 0  # looks this stage that used `_seen`
 
@@ -414,12 +415,8 @@ class PSLPipeline:
         obs = dict(tcp=sc.tcp(), object_pos=pos, object_points=pts, hand=hand,
                    opening=sc.finger_opening, object_half=sc.object_half(label, pts))  # fmt: skip
         if step.condition == "place":
-            try:
-                tpos, tpts = self._target = self.sequencer.estimate(frames, step.target)
-            except LookupError:  # the arriving arm/object hides the (static) target
-                if self._target is None:
-                    raise
-                tpos, tpts = self._target
+            # the arriving arm/object may hide the (static) target: its last sighting then
+            tpos, tpts = self._look(frames, step.target, hand)
             obs.update(target_pos=tpos, target_top=float(tpts[:, 2].max()), target_points=tpts)
         if hasattr(sc, "extend_obs"):  # scene-specific estimates (e.g. a nut's handle)
             obs = sc.extend_obs(step, obs, frames)
@@ -504,7 +501,6 @@ class PSLPipeline:
                 sc.use_stage_rot(reach.rot)  # an alternative rotation was planned to
             sc.track(reach.path)
             self.policy.reset(step.condition)
-            self._target = None
             clock, done, lost = S.StageClock(self.timeout), False, False
             try:
                 start = self._obs(sc.frames(), step)["object_pos"]

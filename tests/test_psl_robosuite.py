@@ -260,6 +260,51 @@ def test_nut_pose_recovers_centre_handle_and_direction(yaw):
     assert 0.062 < along < 0.078 and h[2] == pytest.approx(-0.072)
 
 
+def _square_nut_cloud(centre, yaw, table=-0.092, step=0.005, phase=(0.0, 0.0)):
+    """Top face of robosuite's square nut (square-nut.xml) on the table at `centre` (xy)
+    turned by `yaw`, on a `step` grid shifted by `phase`: the square ring (half-widths
+    0.02275..0.04375) and the handle box (x 0.02875..0.07925, |y| <= 0.015875)."""
+    g = np.arange(-0.09, 0.09, step)
+    x, y = np.meshgrid(g + phase[0], g + phase[1])
+    x, y = x.ravel(), y.ravel()
+    r = np.maximum(np.abs(x), np.abs(y))
+    keep = ((r >= 0.02275) & (r <= 0.04375)) | ((x >= 0.02875) & (x <= 0.07925)
+                                                & (np.abs(y) <= 0.015875))  # fmt: skip
+    pts = np.stack([x[keep], y[keep], np.full(keep.sum(), table + 0.02)], 1)
+    c, s = np.cos(yaw), np.sin(yaw)
+    pts[:, :2] = pts[:, :2] @ np.array([[c, s], [-s, c]]) + np.asarray(centre)
+    return pts
+
+
+@pytest.mark.parametrize("square", [True, False])
+@pytest.mark.parametrize("yaw", [0.5, -2.2])
+@pytest.mark.parametrize("hidden", [None, 0.0])
+def test_fit_nut_pose_recovers_a_nut_seen_in_part(square, yaw, hidden):
+    """The model fit finds centre, handle direction and grasp point within 3 degrees / 3 mm
+    on a 5 mm cloud with 30 % of its points missing and, with `hidden`, the ring's far half
+    (beyond `hidden` m behind the centre) unseen: there the moment estimate (`nut_pose`)
+    drifts toward the handle and its direction is off by 85 degrees (square, yaw 0.5)."""
+    rng = np.random.default_rng(3)
+    centre = np.array([0.41, 0.12])
+    if square:
+        pts = _square_nut_cloud(centre, yaw, phase=(0.0017, -0.0021))
+    else:
+        pts = _round_nut_cloud(centre, yaw, step=0.005)
+    pts = pts[rng.random(len(pts)) > 0.3]
+    d_true = np.array([np.cos(yaw), np.sin(yaw)])
+    if hidden is not None:
+        pts = pts[(pts[:, :2] - centre) @ -d_true < hidden]
+    c, d, h = R.fit_nut_pose(pts, square)
+    assert np.degrees(np.arccos(np.clip(d[:2] @ d_true, -1, 1))) < 3.0
+    np.testing.assert_allclose(c[:2], centre, atol=0.003)
+    mid = (0.04375 + 0.07925) / 2 if square else (0.0537 + 0.085) / 2
+    np.testing.assert_allclose(h[:2], centre + mid * d_true, atol=0.004)
+    assert h[2] == pytest.approx(float(pts[:, 2].max()))
+    if square and yaw == 0.5 and hidden is not None:  # the case the fit exists for
+        _, d_old, _ = R.nut_pose(pts, ring=0.044)
+        assert np.degrees(np.arccos(np.clip(d_old[:2] @ d_true, -1, 1))) > 30.0
+
+
 def test_peg_top_uses_its_top_face():
     # a 3.2 cm square peg (peg1) seen mostly from the front: the side's points lean to +x
     side = np.stack(

@@ -375,6 +375,64 @@ def nut_pose(points: np.ndarray, ring: float, layer: float = 0.012):
     return np.array([*c, z]), np.array([*d, 0.0]), np.array([*h, top])
 
 
+#: robosuite 1.5.2 nuts' top faces in the nut frame (x along the handle), m: ring outer and
+#: inner half-width (square) or radius (round), handle start and end along x, handle half
+#: width (square-nut.xml / round-nut.xml geoms)
+NUT_FACES = {"square": (0.04375, 0.02275, 0.02875, 0.07925, 0.015875),
+             "round": (0.0537, 0.0312, 0.035, 0.085, 0.015875)}  # fmt: skip
+
+
+def nut_face(local: np.ndarray, square: bool, tol: float) -> np.ndarray:
+    """[...] bool: nut-frame xy points [..., 2] within `tol` m of the nut's top face
+    (`NUT_FACES`: the ring, square or round, and the handle along +x)."""
+    outer, inner, h0, h1, hw = NUT_FACES["square" if square else "round"]
+    x, y = local[..., 0], local[..., 1]
+    r = np.maximum(np.abs(x), np.abs(y)) if square else np.hypot(x, y)
+    ring = (r <= outer + tol) & (r >= inner - tol)
+    return ring | ((x >= h0 - tol) & (x <= h1 + tol) & (np.abs(y) <= hw + tol))
+
+
+def fit_nut_pose(points: np.ndarray, square: bool, layer: float = 0.012, tol: float = 0.004):
+    """(centre [3], handle direction [3] (unit, horizontal), handle point [3]) of a flat nut
+    lying on the table, by fitting its known top face (`nut_face`) to the top `layer` m of
+    its cloud [N, 3]: the planar pose (centre, yaw) that puts the most points on the face
+    (within `tol`), searched on a grid (centre +-4 cm around the points' mean in 4 mm
+    steps, yaw in 3 degree steps), then refined (+-6 mm in 1 mm, +-6 degrees in 0.5); of
+    the refined poses that hold the most points, their mean. The handle point is the middle
+    of the handle's part beyond the ring (what a grasp closes on), z at the nut's top.
+    `nut_pose`'s moment estimate took the farthest points for the handle's end, but a
+    square ring's corners lie as far from a handle-biased mean: the gold nut's direction
+    was 52-155 degrees off in 4 of 6 NutAssembly episodes traced (each a failed grasp),
+    this fit 0-2 degrees and <= 2 mm on the same clouds."""
+    p = np.asarray(points, float)
+    p = p[p[:, 2] >= p[:, 2].max() - layer]
+    xy, top = p[:, :2], float(p[:, 2].max())
+
+    def counts(centres, yaws):  # [T, C] points on the face per (yaw, centre)
+        out = np.zeros((len(yaws), len(centres)), int)
+        for i, t in enumerate(yaws):
+            to_nut = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+            local = (xy[None, :, :] - centres[:, None, :]) @ to_nut.T
+            out[i] = nut_face(local, square, tol).sum(1)
+        return out
+
+    def grid(c, half, step):
+        g = np.arange(-half, half + 1e-9, step)
+        return c + np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+
+    centres, yaws = grid(xy.mean(0), 0.04, 0.004), np.radians(np.arange(0.0, 360.0, 3.0))
+    n = counts(centres, yaws)
+    i, k = np.unravel_index(int(np.argmax(n)), n.shape)
+    centres, yaws = grid(centres[k], 0.006, 0.001), yaws[i] + np.radians(np.arange(-6, 6.01, 0.5))
+    n = counts(centres, yaws)
+    ii, kk = np.nonzero(n == n.max())
+    c, t = centres[kk].mean(0), float(np.mean(yaws[ii]))
+    d = np.array([np.cos(t), np.sin(t)])
+    outer, _, _, h1, _ = NUT_FACES["square" if square else "round"]
+    h = c + (outer + h1) / 2 * d
+    return np.array([*c, top]), np.array([*d, 0.0]), np.array([*h, top])
+
+
 def held_nut_centre(
     points: np.ndarray, tcp, handle_dir, ring: float, layer: float = 0.012
 ) -> np.ndarray:
@@ -839,7 +897,7 @@ class RobosuiteScene:
             if len(pts) and step.target in nuts:
                 # fingers close across the handle; the nut's centre and handle direction are
                 # kept in the grasp's TCP frame (for the place)
-                centre, d, h = nut_pose(pts, nuts[step.target][0])
+                centre, d, h = fit_nut_pose(pts, nuts[step.target][2])
                 c0 = self.down_rot[:2, 1]
                 yaw = wrap(yaw_of([-d[1], d[0]]) - yaw_of(c0), np.pi)
                 self.hold_rot = rot_z(yaw) @ self.down_rot
@@ -933,7 +991,7 @@ class RobosuiteScene:
         if step.condition == "grasp" and step.target in self.spec.nuts:
             pts = P.object_cloud(frames, self.segmenter, step.target, self.cloud)
             if len(pts):
-                _, _, h = nut_pose(pts, self.spec.nuts[step.target][0])
+                _, _, h = fit_nut_pose(pts, self.spec.nuts[step.target][2])
                 self.nut_handle = h
                 return np.array([*(h[:2] - pts.mean(0)[:2]), 0.0])
         if step.condition == "place" and step.target in self.spec.pegs and self._held_nut():

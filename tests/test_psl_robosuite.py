@@ -282,8 +282,12 @@ def _square_nut_cloud(centre, yaw, table=-0.092, step=0.005, phase=(0.0, 0.0)):
 def test_fit_nut_pose_recovers_a_nut_seen_in_part(square, yaw, hidden):
     """The model fit finds centre, handle direction and grasp point within 3 degrees / 3 mm
     on a 5 mm cloud with 30 % of its points missing and, with `hidden`, the ring's far half
-    (beyond `hidden` m behind the centre) unseen: there the moment estimate (`nut_pose`)
-    drifts toward the handle and its direction is off by 85 degrees (square, yaw 0.5)."""
+    (beyond `hidden` m behind the centre) unseen. With the square ring's far half hidden the
+    moment estimate (`nut_pose`) is 119 degrees off (its centre drifts toward the handle).
+    The traced robosuite failure (a fully seen gold nut, 52-155 degrees off) came from the
+    cameras' uneven point density and is not reproduced by this even grid (there
+    `nut_pose` is within 1 degree): that case is covered by the traced numbers in
+    benchmarks/results/2026-12-24_psl_nutassembly_fit_cpu.json, not by this test."""
     rng = np.random.default_rng(3)
     centre = np.array([0.41, 0.12])
     if square:
@@ -300,7 +304,7 @@ def test_fit_nut_pose_recovers_a_nut_seen_in_part(square, yaw, hidden):
     mid = (0.04375 + 0.07925) / 2 if square else (0.0537 + 0.085) / 2
     np.testing.assert_allclose(h[:2], centre + mid * d_true, atol=0.004)
     assert h[2] == pytest.approx(float(pts[:, 2].max()))
-    if square and yaw == 0.5 and hidden is not None:  # the case the fit exists for
+    if square and hidden is not None:  # where the moment estimate fails
         _, d_old, _ = R.nut_pose(pts, ring=0.044)
         assert np.degrees(np.arccos(np.clip(d_old[:2] @ d_true, -1, 1))) > 30.0
 

@@ -402,8 +402,9 @@ def fit_nut_pose(points: np.ndarray, square: bool, layer: float = 0.012, tol: fl
     of the handle's part beyond the ring (what a grasp closes on), z at the nut's top.
     `nut_pose`'s moment estimate took the farthest points for the handle's end, but a
     square ring's corners lie as far from a handle-biased mean: the gold nut's direction
-    was 52-155 degrees off in 4 of 6 NutAssembly episodes traced (each a failed grasp),
-    this fit 0-2 degrees and <= 2 mm on the same clouds."""
+    was 52-155 degrees off in 4 of 6 NutAssembly episodes traced (three failed grasps, one
+    failed place), this fit 0-1.8 degrees and <= 1.3 mm on the same clouds (the silver
+    nut's: 0.2-2.2 degrees, <= 2.1 mm)."""
     p = np.asarray(points, float)
     p = p[p[:, 2] >= p[:, 2].max() - layer]
     xy, top = p[:, :2], float(p[:, 2].max())

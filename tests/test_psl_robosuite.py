@@ -309,6 +309,20 @@ def test_fit_nut_pose_recovers_a_nut_seen_in_part(square, yaw, hidden):
         assert np.degrees(np.arccos(np.clip(d_old[:2] @ d_true, -1, 1))) > 30.0
 
 
+def test_a_nut_is_fitted_once_per_frames(monkeypatch):
+    """`stage_rot` and `stage_shift` share one `fit_nut_pose` per stage-start frames
+    (`RobosuiteScene._fit_nut`); new frames or another nut fit again."""
+    calls = []
+    monkeypatch.setattr(R, "fit_nut_pose", lambda pts, square: calls.append(square) or len(calls))
+    sc = object.__new__(R.RobosuiteScene)
+    sc.spec, sc._nut_fit = R.TASKS["NutAssembly"], None
+    frames, pts = [object()], np.zeros((5, 3))
+    assert sc._fit_nut(frames, "gold nut", pts) == sc._fit_nut(frames, "gold nut", pts) == 1
+    assert calls == [True]  # the gold nut is the square one
+    assert sc._fit_nut(frames, "silver nut", pts) == 2 and calls == [True, False]
+    assert sc._fit_nut([object()], "silver nut", pts) == 3
+
+
 def test_peg_top_uses_its_top_face():
     # a 3.2 cm square peg (peg1) seen mostly from the front: the side's points lean to +x
     side = np.stack(

@@ -805,6 +805,7 @@ class RobosuiteScene:
             self.OFFSETS = {"place": (0.0, 0.0, 0.12), "grasp": (0.0, 0.0, 0.07)}
         self.nut_grip: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.nut_handle: np.ndarray | None = None
+        self._nut_fit: tuple | None = None  # (frames, label, fit_nut_pose's result): `_fit_nut`
         self.nut_calib: list[np.ndarray] = []  # held-nut offsets measured during a place
         psl = {"cameras": list(cfg.cameras), "size": list(cfg.image)}
         if self.spec.success_objects:
@@ -898,7 +899,7 @@ class RobosuiteScene:
             if len(pts) and step.target in nuts:
                 # fingers close across the handle; the nut's centre and handle direction are
                 # kept in the grasp's TCP frame (for the place)
-                centre, d, h = fit_nut_pose(pts, nuts[step.target][2])
+                centre, d, h = self._fit_nut(frames, step.target, pts)
                 c0 = self.down_rot[:2, 1]
                 yaw = wrap(yaw_of([-d[1], d[0]]) - yaw_of(c0), np.pi)
                 self.hold_rot = rot_z(yaw) @ self.down_rot
@@ -975,6 +976,15 @@ class RobosuiteScene:
                           np.asarray(rot, np.float32))  # fmt: skip
         return float(err)
 
+    def _fit_nut(self, frames, label: str, points: np.ndarray):
+        """`fit_nut_pose` of nut `label` from its cloud `points` in `frames`, fitted once per
+        frames (`stage_rot` and `stage_shift` look at the same stage-start frames; a fit
+        costs ~0.3-0.6 s here)."""
+        f = self._nut_fit
+        if f is None or f[0] is not frames or f[1] != label:
+            f = self._nut_fit = (frames, label, fit_nut_pose(points, self.spec.nuts[label][2]))
+        return f[2]
+
     def _held_nut(self) -> str | None:
         """The nut grasped last (its grasp offset is the latest one recorded)."""
         return next(reversed(self.nut_grip), None)
@@ -992,7 +1002,7 @@ class RobosuiteScene:
         if step.condition == "grasp" and step.target in self.spec.nuts:
             pts = P.object_cloud(frames, self.segmenter, step.target, self.cloud)
             if len(pts):
-                _, _, h = fit_nut_pose(pts, self.spec.nuts[step.target][2])
+                _, _, h = self._fit_nut(frames, step.target, pts)
                 self.nut_handle = h
                 return np.array([*(h[:2] - pts.mean(0)[:2]), 0.0])
         if step.condition == "place" and step.target in self.spec.pegs and self._held_nut():

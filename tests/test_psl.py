@@ -355,6 +355,40 @@ def test_reach_falls_back_to_an_alternative_rotation():
     np.testing.assert_allclose(kept.q_goal, r.q_goal, atol=1e-6)
 
 
+def test_reach_restarts_ik_from_the_scenes_seeds():
+    """IK from joints with the wrist turned far round (joints 5-7) ends in a local minimum
+    2.7 m+rad off the cube's pre-grasp, so the reach fails; with the scene's `ik_seeds`
+    (home) `solve` restarts, and of several valid restarts it keeps the one nearest the
+    current joints (not the first); the reach then plans to a goal that holds the target."""
+    from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
+
+    scene = TabletopScene()
+    seq = PSLPipeline(scene).sequencer
+    frames = scene.frames()
+    pos, _ = seq.estimate(frames, "red cube")
+    target, rot = pos + np.asarray(seq.offsets["grasp"]), np.asarray(seq.down_rot, float)
+    wound = np.array([0.0, 0.0, 0.0, -1.57, -2.45, 2.0, -2.19])
+    assert seq.ik(wound, target, rot)[1] > 2.0  # the local minimum
+    stuck = seq.reach(frames, wound, "red cube", "grasp")
+    assert stuck.path is None and stuck.status.startswith("ik error"), stuck.status
+    far = scene.home + np.array([0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    q_far, e_far = seq.ik(far, target, rot)
+    q_home, e_home = seq.ik(scene.home, target, rot)
+    assert max(e_far, e_home) < seq.cfg.ik_tolerance and np.abs(q_far - q_home).max() > 0.1
+    q, err = seq.solve(wound, target, rot, (far, scene.home))
+    assert err < seq.cfg.ik_tolerance
+    np.testing.assert_allclose(q, q_home, atol=1e-6)  # nearer `wound` than q_far
+    assert np.linalg.norm(q_home - wound) < np.linalg.norm(q_far - wound)
+    r = seq.reach(frames, wound, "red cube", "grasp", ik_seeds=scene.ik_seeds)
+    assert r.path is not None, r.status
+    p_goal, r_goal = seq.kin.fk(np.asarray(r.q_goal, np.float32))
+    assert np.linalg.norm(np.asarray(p_goal) - target) < 0.005
+    assert np.abs(np.asarray(r_goal) - rot).max() < 0.03
+    # from joints that solve on their own the seeds are not used
+    np.testing.assert_allclose(seq.solve(scene.q, target, rot, (far,))[0],
+                               seq.ik(scene.q, target, rot)[0])  # fmt: skip
+
+
 def test_tall_grasp_reach_ends_with_a_vertical_descent():
     """With `grasp_approach`, a grasp whose pre-grasp `grasp_clearance` raised (a tall
     object; here the 4 cm cube with a 10 cm clearance) is planned to a pre-grasp 4 cm

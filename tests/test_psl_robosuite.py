@@ -187,6 +187,30 @@ def test_peer_reset_seed_fixes_the_placement_whatever_came_before():
 
 
 @pytest.mark.slow
+def test_tracking_settles_a_long_wrist_turn():
+    """robosuite's wrist (PD KP 50 under its 12 Nm limit) turns slower than the tracked path
+    runs: a 2.5 rad turn of joint 7 is still > 0.2 rad short after the path and the 400
+    settle steps; the tolerance-driven settle (`track_settle_tol`) ends it within 0.01 rad
+    (NutAssembly's gold-nut pre-grasps were 3-5 cm off after such an unwinding)."""
+    import dataclasses
+
+    _need_peer()
+    scene = R.RobosuiteScene("Lift")
+    try:
+        lags = []
+        for settle_max in (0, scene.cfg.track_settle_max):
+            scene.cfg = dataclasses.replace(scene.cfg, track_settle_max=settle_max)
+            scene.reset(0)
+            q0 = scene.q
+            goal = q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -2.5])
+            scene.track(np.stack([q0, goal]))
+            lags.append(float(np.abs(scene.q - goal).max()))
+        assert lags[0] > 0.2 and lags[1] <= scene.cfg.track_settle_tol + 1e-3, lags
+    finally:
+        scene.close()
+
+
+@pytest.mark.slow
 def test_psl_lift_episode_succeeds():
     _need_peer()
     out = R.run("Lift", episodes=1, seed=0)

@@ -26,8 +26,10 @@ eef_pos [3], eef_rot [9] (grip site), success} in the world frame:
                  {name: [3]}, diagnostics only) + arrays per camera C: C_depth float32
                  [h, w] z-depth (m), C_body int32 [h, w] body id (-1: none), C_k [3, 3]
                  OpenCV intrinsics, C_ext [4, 4] camera-to-world, C_rgb uint8 [h, w, 3]
-  psl_track      {resolution, steps_per, settle, gripper (-1 open / +1 closed)?}
-                 + arrays path [T, 7] -> R (joint PD + gravity compensation tracking)
+  psl_track      {resolution, steps_per, settle, settle_tol? (rad), settle_max? (steps),
+                 gripper (-1 open / +1 closed)?} + arrays path [T, 7] -> R (joint PD + gravity
+                 compensation tracking; after `settle`, up to `settle_max` more steps while a
+                 joint is further than `settle_tol` from the goal)
   psl_set_joints arrays q [7] -> R (teleport: qpos + forward)
   psl_wrist      {mount_pos [3], mount_quat [4] (in robot0_right_hand), fovy, size [h, w],
                  hide_robot} -> R + qd [7] + arrays wrist_depth float32 [h, w] z-depth (m),

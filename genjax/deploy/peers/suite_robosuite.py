@@ -203,7 +203,10 @@ class PSLMixin:
         """Tracks a joint path [T, 7] (rad) with a joint PD + gravity compensation on the arm's
         torque actuators (the gripper holds `gripper`: -1 open / +1 closed, or its last
         command when absent), densified to `resolution` rad
-        per waypoint with `steps_per` physics steps each, then `settle` steps at the end."""
+        per waypoint with `steps_per` physics steps each, then `settle` steps at the end, and
+        with `settle_tol` (rad) up to `settle_max` more (in 50-step chunks) until every joint
+        is within it of the goal (the wrist, KP 50 under its 12 Nm limit, turns ~1.3 rad/s:
+        a 2.8 rad unwinding ended 1 rad short after the path and 400 settle steps)."""
         sim, r = self.env.sim, self.robot
         m, d = sim.model, sim.data
         qi, vi = r._ref_joint_pos_indexes, r._ref_joint_vel_indexes
@@ -230,6 +233,10 @@ class PSLMixin:
             for t in np.arange(1, k + 1) / k:
                 hold(a + t * (b - a), steps_per)
         hold(path[-1], int(req.get("settle", 150)))
+        tol, extra = req.get("settle_tol"), int(req.get("settle_max", 0))
+        while tol is not None and extra > 0 and np.abs(path[-1] - d.qpos[qi]).max() > tol:
+            hold(path[-1], min(50, extra))
+            extra -= 50
         sim.forward()
         self._controller_at_current()
         return self._robot_state(), {}

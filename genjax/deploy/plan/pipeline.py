@@ -125,6 +125,11 @@ class TabletopScene:
         return self.data.qpos[self.qadr].copy()
 
     @property
+    def ik_seeds(self) -> tuple[np.ndarray, ...]:
+        """Joints the sequencer's IK restarts from when it misses from the current ones."""
+        return (self.home,)
+
+    @property
     def finger_opening(self) -> float:
         return float(self.data.qpos[self.finger_q])
 
@@ -464,7 +469,8 @@ class PSLPipeline:
                 return self.sequencer.reach(frames, sc.q, step.target, step.condition,
                                             held=self.held, hand_pose=hand, target_noise=noise,
                                             target_rot=rot, target_shift=shift,
-                                            target_rot_alternatives=alts)  # fmt: skip
+                                            target_rot_alternatives=alts,
+                                            ik_seeds=getattr(sc, "ik_seeds", ()))  # fmt: skip
 
             try:
                 reach = reach_from(frames, hand)

@@ -614,6 +614,11 @@ class RobosuiteSceneConfig:
     track_resolution: float = 0.04  # rad per tracked waypoint
     track_steps: int = 8  # physics steps (2 ms) per waypoint
     track_settle: int = 400  # physics steps at the goal (robosuite's arm armature is large)
+    #: rad: after `track_settle`, up to `track_settle_max` more steps while a joint is further
+    #: than this from the goal (a wrist unwinding ~2.8 rad after a turned place lagged ~1 rad,
+    #: the TCP 3-5 cm off the gold nut's pre-grasp in NutAssembly seeds 16 and 26)
+    track_settle_tol: float = 0.01
+    track_settle_max: int = 1500
     close_threshold: float = 0.02  # m per finger: a commanded opening below this closes
     action_gain: float = 1.5  # OSC lags: a unit action moves ~1/3 of 0.05 m in one step
     nut_settle: int = 10  # zero-action steps after a NutAssembly reset (outside any stage)
@@ -844,6 +849,7 @@ class RobosuiteScene:
         self._rot_alts: list[np.ndarray] = []  # `stage_rot_alternatives`
         self.gripper = 0.04
         self._ik = None
+        self._q_start = np.zeros(7)  # the episode's start joints (`ik_seeds`; set by reset)
         self.door_est: dict | None = None  # door geometry at the stage start (`door_pose`)
         self.door_rot0: np.ndarray | None = None
         #: learned skills: the `psl_wrist` request (`wrist_request`; None: no wrist camera)
@@ -871,6 +877,7 @@ class RobosuiteScene:
         self._grasped_tall = False
         self.segmenter.boxes = {}
         frames = self.frames()
+        self._q_start = self.q.copy()  # `ik_seeds`
         for label, (_, signs) in self.spec.regions.items():  # static bins: once per episode
             pts = P.clean_cloud(np.concatenate([f.points(np.isin(f.body_ids,
                                 self.segmenter.ids[label])) for f in frames]), self.cloud)  # fmt: skip
@@ -964,17 +971,30 @@ class RobosuiteScene:
             best = min(best or (err, up, rot), (err, up, rot), key=lambda b: b[0])
         return best[2]
 
+    @property
+    def ik_seeds(self) -> tuple[np.ndarray, ...]:
+        """Joints the sequencer's IK restarts from when it misses from the current ones: the
+        episode's start joints (robosuite's home; after a turned place the wrist can sit
+        against its limit, a local minimum for the next grasp's IK)."""
+        return (self._q_start,)
+
     def _ik_error(self, pos, rot) -> float:
-        """Final error (m + rad) of our IK from the current joints to a TCP pose."""
+        """Final error (m + rad) of our IK to a TCP pose: from the current joints, else the
+        smallest from `ik_seeds` (the sequencer's restarts)."""
         if self._ik is None:
             import functools
 
             import jax
 
             self._ik = jax.jit(functools.partial(self.kinematics.ik, iters=100))
-        _, err = self._ik(np.asarray(self.q, np.float32), np.asarray(pos, np.float32),
-                          np.asarray(rot, np.float32))  # fmt: skip
-        return float(err)
+        best = np.inf
+        for q0 in (self.q, *self.ik_seeds):
+            _, err = self._ik(np.asarray(q0, np.float32), np.asarray(pos, np.float32),
+                              np.asarray(rot, np.float32))  # fmt: skip
+            best = min(best, float(err))
+            if best <= self.seq_cfg.ik_tolerance:
+                break
+        return best
 
     def _fit_nut(self, frames, label: str, points: np.ndarray):
         """`fit_nut_pose` of nut `label` from its cloud `points` in `frames`, fitted once per
@@ -1157,6 +1177,8 @@ class RobosuiteScene:
         hdr, _ = self.env.call("psl_track", {"path": np.asarray(path, np.float64)},
                                resolution=self.cfg.track_resolution,
                                steps_per=steps, settle=self.cfg.track_settle,
+                               settle_tol=self.cfg.track_settle_tol,
+                               settle_max=self.cfg.track_settle_max,
                                gripper=-1.0 if self.gripper >= self.cfg.close_threshold else 1.0)  # fmt: skip
         self._set_state(hdr)
 

@@ -135,9 +135,29 @@ class Sequencer:
                           np.asarray(rot, np.float32))  # fmt: skip
         return np.asarray(q, np.float64), float(err)
 
+    def solve(self, q, pos, rot, seeds=()) -> tuple[np.ndarray, float]:
+        """IK to a TCP pose from joints `q` [7]; when that misses `ik_tolerance` (a local
+        minimum against a joint limit, e.g. the wrist wound up by the last stage), it restarts
+        from each of `seeds` [K, 7] and keeps, of the solutions within tolerance, the one
+        nearest `q` in joint space (else the smallest error's)."""
+        tol = self.cfg.ik_tolerance
+        best = self.ik(q, pos, rot)
+        if best[1] <= tol:
+            return best
+        ok = []
+        for seed in seeds:
+            qs, err = self.ik(seed, pos, rot)
+            if err <= tol:
+                ok.append((qs, err))
+            elif err < best[1]:
+                best = (qs, err)
+        if ok:
+            return min(ok, key=lambda r: float(np.linalg.norm(r[0] - np.asarray(q, float))))
+        return best
+
     def reach(self, frames, q, label: str, condition: str, held: str | None = None,
               hand_pose=None, target_rot=None, target_noise=None,
-              target_shift=None, target_rot_alternatives=()) -> Reach:  # fmt: skip
+              target_shift=None, target_rot_alternatives=(), ik_seeds=()) -> Reach:  # fmt: skip
         """Plans from joints `q` [7] to the region of `label` for `condition`. `held`: label
         of a grasped object (removed from the scene, its hull joins the robot); `hand_pose`:
         (pos [3], rot [3, 3]) of the hand, needed with `held`; `target_noise` [3] (m) is
@@ -145,7 +165,8 @@ class Sequencer:
         (m) to the TCP target (a scene's condition-specific correction, e.g. a held
         object's offset from the TCP). `target_rot_alternatives`: further TCP rotations (e.g.
         a grasp's other finger yaws), tried in order when `target_rot`'s goal is out of IK
-        reach or in collision; the first valid one is planned to (`Reach.rot`)."""
+        reach or in collision; the first valid one is planned to (`Reach.rot`). `ik_seeds`
+        [K, 7]: joints IK restarts from when it misses from `q` (`solve`)."""
         obj_pos, obj_pts = self.estimate(frames, label)
         if target_noise is not None:
             obj_pos = obj_pos + np.asarray(target_noise, float)
@@ -160,7 +181,7 @@ class Sequencer:
             tall = top + self.cfg.grasp_clearance > target[2]
             target[2] = max(target[2], top + self.cfg.grasp_clearance)
         rot = self.down_rot if target_rot is None else target_rot
-        q_goal, err = self.ik(q, target, rot)
+        q_goal, err = self.solve(q, target, rot, ik_seeds)
         alts = [np.asarray(r, float) for r in target_rot_alternatives]
         if err > self.cfg.ik_tolerance and not alts:
             return Reach(label, condition, obj_pos, target, q_goal, None, f"ik error {err:.3f}",
@@ -182,7 +203,7 @@ class Sequencer:
         if alts and not (err <= self.cfg.ik_tolerance and checker.check(q_goal[None])[0]):
             first = (q_goal, err)
             for alt in alts:  # the first alternative rotation with a valid goal
-                qa, ea = self.ik(q, target, alt)
+                qa, ea = self.solve(q, target, alt, ik_seeds)
                 if ea <= self.cfg.ik_tolerance and checker.check(qa[None])[0]:
                     q_goal, err, rot = qa, ea, alt
                     break

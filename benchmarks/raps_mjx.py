@@ -53,6 +53,9 @@ def run_task(
     sets = sets or {}  # overrides checked before the env is built: a bad field fails at once
     cfg = apply_overrides(apply_overrides(PPOConfig(), ppo), sets.get("ppo"))
     raps = apply_overrides(RapsConfig(**preset["raps"]), sets.get("raps"))
+    if cfg.network.head_size == 0:  # the one-hot primitive logits: `ppo.network.head_*`
+        net = dataclasses.replace(cfg.network, head_size=raps.num_primitives)
+        cfg = dataclasses.replace(cfg, network=net)
     env = RapsWrapper(envs_mjx.make(task, **{**preset["env"], **sets.get("env", {})}), raps)
     curve, t0 = [], time.perf_counter()
     steps_per_primitive = float(sum(raps.primitive_steps()) / raps.num_primitives)
@@ -125,7 +128,8 @@ def main(argv=None) -> int:
         default=[],
         metavar="SECTION.FIELD=VALUE",
         help="override a preset field; SECTION is env, raps or ppo (e.g. "
-        "ppo.network.init_log_std=-1); repeatable",
+        "ppo.network.init_log_std=-1; the primitive choice's own: ppo.network.head_init_log_std, "
+        "ppo.head_entropy_coef); repeatable",
     )
     p.add_argument("--export", default=None, help="export the final policies under this dir")
     p.add_argument("--json", default=None, help="write results here (atomically)")

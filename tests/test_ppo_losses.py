@@ -188,3 +188,46 @@ def test_running_stats_merge_equals_full_batch():
     # an all-masked batch leaves the statistics untouched
     s2 = update_stats(s, b, mask=jnp.zeros((7, 13)))
     np.testing.assert_array_equal(s2.mean, s.mean)
+
+
+def test_head_log_std_init_and_head_entropy_bonus():
+    """`head_size` dims (RAPS's one-hot primitive choice) start at their own log-std and
+    get `head_entropy_coef` on top of the loss: golden init values and loss difference
+    (coef x mean head entropy), and its gradient reaches the head's log-std alone."""
+    import pytest
+
+    from envs_mjx.core.config import ConfigError
+
+    cfg = NetworkConfig(policy_hidden=(4,), value_hidden=(4,), init_log_std=-1.0, head_size=2,
+                        head_init_log_std=0.5)  # fmt: skip
+    nets = make_ppo_networks(3, 5, cfg)
+    params = nets.init(jax.random.PRNGKey(0))
+    np.testing.assert_allclose(params["policy"]["params"]["log_std"], [0.5, 0.5, -1, -1, -1])
+    same = make_ppo_networks(3, 5, NetworkConfig(init_log_std=-1.0, head_size=2))
+    np.testing.assert_allclose(same.init(jax.random.PRNGKey(0))["policy"]["params"]["log_std"],
+                               [-1.0] * 5)  # fmt: skip
+    with pytest.raises(ConfigError, match="^head_size"):
+        make_ppo_networks(3, 1, cfg)
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    batch = {
+        "obs": jax.random.normal(k[0], (6, 3)),
+        "raw_action": jax.random.normal(k[1], (6, 5)),
+        "log_prob": jnp.full(6, -7.0),
+        "mean": jnp.zeros((6, 5)),
+        "advantages": jax.random.normal(k[2], (6,)),
+        "returns": jnp.ones(6),
+        "values": jnp.zeros(6),
+    }
+    kw = dict(clip_eps=0.2, value_loss_coef=4.0, entropy_coef=0.0, bounds_loss_coef=1e-4)
+
+    def loss(p, coef):
+        return losses.ppo_loss(p, batch, params["policy"]["params"]["log_std"], init_stats((3,)),
+                               nets, head_entropy_coef=coef, **kw)  # fmt: skip
+
+    (l0, _), (l1, m1) = loss(params, 0.0), loss(params, 0.3)
+    head_h = 2 * (0.5 + 0.5 * math.log(2 * math.pi * math.e))  # 2 dims at log-std 0.5
+    np.testing.assert_allclose(m1["loss/head_entropy"], head_h, rtol=1e-6)
+    np.testing.assert_allclose(l0 - l1, 0.3 * head_h, rtol=1e-5)
+    g0, g1 = (jax.grad(lambda p, c=c: loss(p, c)[0])(params) for c in (0.0, 0.3))
+    dg = np.asarray(g1["policy"]["params"]["log_std"] - g0["policy"]["params"]["log_std"])
+    np.testing.assert_allclose(dg, [-0.3, -0.3, 0.0, 0.0, 0.0], atol=1e-6)

@@ -99,6 +99,7 @@ def ppo_loss(
     entropy_coef: float,
     bounds_loss_coef: float,
     clip_value: bool = True,
+    head_entropy_coef: float = 0.0,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Total PPO loss on one minibatch.
 
@@ -106,7 +107,9 @@ def ppo_loss(
     `raw_action` [N, A] unclipped sampled actions, `log_prob` [N] and `mean` [N, A] of the
     behaviour policy, `advantages` [N] (already normalised if wanted), `returns` [N] and
     `values` [N] (both in the value net's *normalised* units). `old_log_std` [A] is the
-    behaviour policy's log-std. Returns (loss [], metrics).
+    behaviour policy's log-std. `head_entropy_coef` adds an entropy bonus on the network's
+    head dims alone (`NetworkConfig.head_size`, e.g. RAPS's primitive choice). Returns
+    (loss [], metrics).
     """
     mean, log_std = networks.policy_apply(params["policy"], obs_stats, batch["obs"])
     log_prob = gaussian_log_prob(batch["raw_action"], mean, log_std)
@@ -126,6 +129,11 @@ def ppo_loss(
         - entropy_coef * entropy
         + bounds_loss_coef * b_loss
     )
+    head = int(networks.config.head_size)
+    if head:
+        head_entropy = gaussian_entropy(jnp.broadcast_to(log_std, mean.shape)[..., :head])
+        head_entropy = jnp.mean(head_entropy)
+        total = total - head_entropy_coef * head_entropy
     # KL(new || old), rl_games' statistic for the adaptive learning rate; no gradient.
     kl = jnp.mean(
         gaussian_kl(
@@ -141,6 +149,7 @@ def ppo_loss(
         "loss/value": v_loss,
         "loss/entropy": entropy,
         "loss/bounds": b_loss,
+        **({"loss/head_entropy": head_entropy} if head else {}),
         "clip_fraction": clip_frac,
         "kl": kl,
     }

@@ -21,7 +21,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core.config import field
+from envs_mjx.core.config import ConfigError, field
 from genjax.nets.mlp import MLP
 from genjax.normalize import RunningStats, normalize
 
@@ -51,6 +51,16 @@ class NetworkConfig:
         high=2.0,
     )
     obs_clip: float = field(5.0, doc="normalised observations are clipped to +-obs_clip", low=0.1)
+    head_size: int = field(
+        0,
+        doc="the first head_size action dims (e.g. RAPS's one-hot primitive logits) form a "
+        "head with its own initial log-std (head_init_log_std) and entropy bonus (PPO's "
+        "head_entropy_coef); 0: none",
+        low=0,
+    )
+    head_init_log_std: float | None = field(
+        None, doc="initial log-std of the head dims (None: init_log_std)", low=-5.0, high=2.0
+    )
 
 
 class GaussianPolicy(nn.Module):
@@ -60,13 +70,18 @@ class GaussianPolicy(nn.Module):
     action_size: int
     activation: str = "elu"
     init_log_std: float = 0.0
+    head_size: int = 0  # the first head_size dims start at head_init_log_std
+    head_init_log_std: float = 0.0
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         mean = MLP(tuple(self.hidden) + (self.action_size,), self.activation, name="mlp")(obs)
-        log_std = self.param(
-            "log_std", nn.initializers.constant(self.init_log_std), (self.action_size,)
-        )
+
+        def init(key, shape, dtype=jnp.float32):
+            head = jnp.arange(shape[0]) < self.head_size
+            return jnp.where(head, self.head_init_log_std, self.init_log_std).astype(dtype)
+
+        log_std = self.param("log_std", init, (self.action_size,))
         return mean, log_std
 
 
@@ -175,12 +190,22 @@ def make_ppo_networks(
 ) -> PPONetworks:
     """Builds the PPO actor/critic for `obs_size`-D observations and `action_size`-D actions."""
     config = NetworkConfig() if config is None else config
+    if config.head_size > action_size:
+        raise ConfigError(
+            f"head_size: {config.head_size} is more than the action size ({action_size})"
+        )
+    head_std = config.init_log_std if config.head_init_log_std is None else config.head_init_log_std
     return PPONetworks(
         obs_size=int(obs_size),
         action_size=int(action_size),
         config=config,
         policy=GaussianPolicy(
-            tuple(config.policy_hidden), int(action_size), config.activation, config.init_log_std
+            tuple(config.policy_hidden),
+            int(action_size),
+            config.activation,
+            config.init_log_std,
+            int(config.head_size),
+            float(head_std),
         ),
         value=ValueNet(tuple(config.value_hidden), config.activation),
     )

@@ -93,6 +93,12 @@ class PPOConfig:
         4.0, doc="critic coefficient c in L = L_pi + 0.5*c*L_v (rl_games critic_coef)", low=0.0
     )
     entropy_coef: float = field(0.0, doc="entropy bonus coefficient", low=0.0)
+    head_entropy_coef: float = field(
+        0.0,
+        doc="entropy bonus on the network's head dims alone (network.head_size, e.g. RAPS's "
+        "one-hot primitive choice), on top of entropy_coef",
+        low=0.0,
+    )
     bounds_loss_coef: float = field(
         1e-4, doc="penalty on action means outside [-1.1, 1.1]", low=0.0
     )
@@ -274,6 +280,7 @@ def _minibatch_step(carry, minibatch, *, networks, optimizer, config, old_log_st
         entropy_coef=config.entropy_coef,
         bounds_loss_coef=config.bounds_loss_coef,
         clip_value=config.clip_value,
+        head_entropy_coef=config.head_entropy_coef,
     )
     # Equal-size shards: the mean of per-device means is the global mean.
     grads = jax.lax.pmean(grads, _AXIS)

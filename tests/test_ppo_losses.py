@@ -208,6 +208,10 @@ def test_head_log_std_init_and_head_entropy_bonus():
                                [-1.0] * 5)  # fmt: skip
     with pytest.raises(ConfigError, match="^head_size"):
         make_ppo_networks(3, 1, cfg)
+    from genjax.rl.ppo.train import PPOConfig, check_config
+
+    with pytest.raises(ConfigError, match="^head_entropy_coef"):
+        check_config(PPOConfig(head_entropy_coef=0.1), 1)
     k = jax.random.split(jax.random.PRNGKey(1), 3)
     batch = {
         "obs": jax.random.normal(k[0], (6, 3)),

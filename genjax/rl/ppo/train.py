@@ -189,6 +189,8 @@ def check_config(config: PPOConfig, num_devices: int) -> PPOConfig:
         )
     if config.min_lr > config.max_lr:
         raise ConfigError(f"min_lr: {config.min_lr} exceeds max_lr={config.max_lr}")
+    if config.head_entropy_coef > 0 and config.network.head_size == 0:
+        raise ConfigError("head_entropy_coef: set network.head_size (the head's action dims)")
     return config
 
 

@@ -48,7 +48,7 @@ import time
 import numpy as np
 
 from genjax.deploy.plan import perception as P
-from genjax.deploy.plan.sequencing import SequencerConfig
+from genjax.deploy.plan.sequencing import SequencerConfig, solve_ik
 
 POS_SCALE, ROT_SCALE = 0.05, 0.5  # robosuite OSC_POSE output_max per unit action
 ROBOSUITE_TCP_IN_HAND = (0.0, 0.0, 0.097)  # grip site in robot0_right_hand (m)
@@ -987,14 +987,12 @@ class RobosuiteScene:
             import jax
 
             self._ik = jax.jit(functools.partial(self.kinematics.ik, iters=100))
-        best = np.inf
-        for q0 in (self.q, *self.ik_seeds):
-            _, err = self._ik(np.asarray(q0, np.float32), np.asarray(pos, np.float32),
-                              np.asarray(rot, np.float32))  # fmt: skip
-            best = min(best, float(err))
-            if best <= self.seq_cfg.ik_tolerance:
-                break
-        return best
+        def ik(q0, p, r):
+            q, err = self._ik(np.asarray(q0, np.float32), np.asarray(p, np.float32),
+                              np.asarray(r, np.float32))  # fmt: skip
+            return q, float(err)
+
+        return solve_ik(ik, self.q, pos, rot, self.ik_seeds, self.seq_cfg.ik_tolerance)[1]
 
     def _fit_nut(self, frames, label: str, points: np.ndarray):
         """`fit_nut_pose` of nut `label` from its cloud `points` in `frames`, fitted once per

@@ -102,6 +102,25 @@ def outside_box(points: np.ndarray, hand_pos, hand_rot, box, margin: float) -> n
     return np.asarray(points)[~inside]
 
 
+def solve_ik(ik, q, pos, rot, seeds, tol: float) -> tuple[np.ndarray, float]:
+    """`ik(q0, pos, rot) -> (q [7], err)` from `q`; when err > `tol`, restarts from each of
+    `seeds` and keeps, of the solutions within `tol`, the one nearest `q` in joint space
+    (else the smallest error's). Shared by `Sequencer.solve` and the robosuite scene."""
+    best = ik(q, pos, rot)
+    if best[1] <= tol:
+        return best
+    ok = []
+    for seed in seeds:
+        qs, err = ik(seed, pos, rot)
+        if err <= tol:
+            ok.append((qs, err))
+        elif err < best[1]:
+            best = (qs, err)
+    if ok:
+        return min(ok, key=lambda r: float(np.linalg.norm(r[0] - np.asarray(q, float))))
+    return best
+
+
 class Sequencer:
     """Perception + IK + motion planning for one plan step at a time."""
 
@@ -140,20 +159,7 @@ class Sequencer:
         minimum against a joint limit, e.g. the wrist wound up by the last stage), it restarts
         from each of `seeds` [K, 7] and keeps, of the solutions within tolerance, the one
         nearest `q` in joint space (else the smallest error's)."""
-        tol = self.cfg.ik_tolerance
-        best = self.ik(q, pos, rot)
-        if best[1] <= tol:
-            return best
-        ok = []
-        for seed in seeds:
-            qs, err = self.ik(seed, pos, rot)
-            if err <= tol:
-                ok.append((qs, err))
-            elif err < best[1]:
-                best = (qs, err)
-        if ok:
-            return min(ok, key=lambda r: float(np.linalg.norm(r[0] - np.asarray(q, float))))
-        return best
+        return solve_ik(self.ik, q, pos, rot, seeds, self.cfg.ik_tolerance)
 
     def reach(self, frames, q, label: str, condition: str, held: str | None = None,
               hand_pose=None, target_rot=None, target_noise=None,

@@ -24,6 +24,38 @@ from genjax.atomic import write_json
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+def configs(
+    preset: dict,
+    num_envs: int | None = None,
+    updates: int | None = None,
+    seed: int = 0,
+    seconds: float = 0.0,
+    sets: dict[str, dict[str, str]] | None = None,
+):
+    """(PPOConfig, RapsConfig) of a task preset with the command line's sizes and `--set`
+    overrides. The network's head is the one-hot primitive logits (`head_size` = the number
+    of primitives, after `raps.primitives` overrides) unless `ppo.network.head_size` is set."""
+    from envs_mjx.core.config import apply_overrides
+    from envs_mjx.raps import RapsConfig
+    from genjax.rl.ppo import PPOConfig
+
+    ppo = dict(preset["ppo"])
+    if num_envs:
+        ppo.update(num_envs=num_envs, minibatch_size=num_envs * ppo["unroll_length"] // 10)
+    if updates:
+        ppo["num_updates"] = updates
+    ppo["seed"] = seed
+    if seconds:
+        ppo["max_seconds"] = seconds
+    sets = sets or {}
+    cfg = apply_overrides(apply_overrides(PPOConfig(), ppo), sets.get("ppo"))
+    raps = apply_overrides(RapsConfig(**preset["raps"]), sets.get("raps"))
+    if cfg.network.head_size == 0:  # the one-hot primitive logits: `ppo.network.head_*`
+        net = dataclasses.replace(cfg.network, head_size=raps.num_primitives)
+        cfg = dataclasses.replace(cfg, network=net)
+    return cfg, raps
+
+
 def run_task(
     task: str,
     preset: dict,
@@ -38,24 +70,11 @@ def run_task(
     import jax
 
     import envs_mjx
-    from envs_mjx.core.config import apply_overrides
-    from envs_mjx.raps import RapsConfig, RapsWrapper
-    from genjax.rl.ppo import PPOConfig, train
+    from envs_mjx.raps import RapsWrapper
+    from genjax.rl.ppo import train
 
-    ppo = dict(preset["ppo"])
-    if num_envs:
-        ppo.update(num_envs=num_envs, minibatch_size=num_envs * ppo["unroll_length"] // 10)
-    if updates:
-        ppo["num_updates"] = updates
-    ppo["seed"] = seed
-    if seconds:
-        ppo["max_seconds"] = seconds
     sets = sets or {}  # overrides checked before the env is built: a bad field fails at once
-    cfg = apply_overrides(apply_overrides(PPOConfig(), ppo), sets.get("ppo"))
-    raps = apply_overrides(RapsConfig(**preset["raps"]), sets.get("raps"))
-    if cfg.network.head_size == 0:  # the one-hot primitive logits: `ppo.network.head_*`
-        net = dataclasses.replace(cfg.network, head_size=raps.num_primitives)
-        cfg = dataclasses.replace(cfg, network=net)
+    cfg, raps = configs(preset, num_envs, updates, seed, seconds, sets)
     env = RapsWrapper(envs_mjx.make(task, **{**preset["env"], **sets.get("env", {})}), raps)
     curve, t0 = [], time.perf_counter()
     steps_per_primitive = float(sum(raps.primitive_steps()) / raps.num_primitives)

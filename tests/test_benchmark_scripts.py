@@ -198,3 +198,21 @@ def test_raps_precision_bounds_the_updates_log_std_needs(tmp_path, monkeypatch):
     assert doc["ppo_adam_steps_per_update"] == 50 and doc["ppo_learning_rate"] == 3e-4
     assert doc["updates_to_reach_sigma"] == {"0.1": 154, "0.5": 47}
     assert doc["rows"] == rows
+
+
+def test_raps_mjx_makes_the_primitive_logits_the_network_head():
+    """raps_mjx.py's PPO network head is the one-hot primitive block: head_size follows the
+    primitive count (also after a `raps.primitives` override), an explicit size is kept, and
+    `--set ppo.head_entropy_coef` is accepted because a head exists."""
+    from experiments.raps import EXPERIMENTS
+
+    mod = _load("raps_mjx")
+    preset = EXPERIMENTS["raps_lift"].presets()["small"]
+    cfg, raps = mod.configs(preset, sets={"ppo": {"head_entropy_coef": "0.01"}})
+    assert raps.num_primitives == len(preset["raps"]["primitives"]) > 2
+    assert cfg.network.head_size == raps.num_primitives and cfg.head_entropy_coef == 0.01
+    sub = {"primitives": "grasp,lift", "steps": "20,20"}
+    cfg, raps = mod.configs(preset, num_envs=8, sets={"raps": sub})
+    assert (raps.num_primitives, cfg.network.head_size, cfg.num_envs) == (2, 2, 8)
+    cfg, _ = mod.configs(preset, sets={"ppo": {"network.head_size": "1"}})
+    assert cfg.network.head_size == 1

@@ -262,6 +262,32 @@ def test_culled_checker_equals_all_pairs_and_reach_balls_hold():
     np.testing.assert_allclose(d[close], ref[close], atol=1e-5)
 
 
+def test_cloud_tree_matches_the_kernel():
+    """A voxelised cloud (many spheres of one radius) answered by the host k-d tree gives the
+    kernel's verdict on every configuration and its distance wherever that is within the
+    margin, with boxes beside the cloud and a held box on the hand; spheres of mixed radii
+    stay on the kernel."""
+    from genjax.planning import CheckerConfig
+
+    rng = np.random.default_rng(3)
+    cloud = [(rng.uniform([0.2, -0.5, 0.0], [0.8, 0.5, 0.6]), 0.0217) for _ in range(600)]
+    boxes = [((0.5, 0.0, -0.02), (1, 0, 0, 0), (0.6, 0.8, 0.02))]
+    held = {"held_box": ((0.0, 0.0, 0.1), (1, 0, 0, 0), (0.03, 0.03, 0.05))}
+    qs = rng.uniform(QA - 1.0, QA + 1.0, (300, 7)).astype(np.float32)
+    for obs, kw in ((Obstacles.make(spheres=cloud), {}), (Obstacles.make(boxes, cloud), held)):
+        tree = CollisionChecker(obs, **kw)
+        kern = CollisionChecker(obs, CheckerConfig(cloud_tree_min=0), **kw)
+        assert tree._tree is not None and kern._tree is None
+        a, b = tree.distance(qs), kern.distance(qs)
+        close = b <= kern.cfg.margin
+        assert 30 < close.sum() < 270  # both verdicts occur
+        np.testing.assert_array_equal(tree.check(qs), kern.check(qs))
+        np.testing.assert_allclose(a[close], b[close], atol=1e-5)
+        assert np.all(a[~close] > kern.cfg.margin)
+    mixed = Obstacles.make(spheres=cloud[:-1] + [(cloud[-1][0], 0.05)])
+    assert CollisionChecker(mixed)._tree is None
+
+
 def test_check_budget_makes_plans_reproducible():
     checker = CollisionChecker(WALL)
     cfg = ExpertConfig(

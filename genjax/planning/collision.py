@@ -138,6 +138,11 @@ class CheckerConfig:
         False,
         doc="Also check link0 (static base; its spheres reach 5 cm below z=0, so a table the robot stands on would always collide).",
     )
+    cloud_tree_min: int = cfg_lib.field(
+        64,
+        doc="Obstacle spheres of one radius, at least this many (a voxelised point cloud), are answered by an exact host k-d tree instead of the JAX kernel (0: never).",
+        low=0,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -405,6 +410,24 @@ def _bucket(n: int, low: int, base: int = 2) -> int:
 
 
 _COMPILED: dict[int, tuple[PandaKinematics, object]] = {}
+_CENTRES: dict[int, tuple[PandaKinematics, object]] = {}
+
+
+def _compiled_centres(kin: PandaKinematics):
+    """One jitted batched robot-sphere placement per kinematics (qs [N, 7], sphere body [S],
+    local (x, y, z, r) [S, 4] -> world centres [N, S, 3]), shared by every checker."""
+
+    def one(q, sphere_body, sphere_local):
+        ps, rs, _, _ = kin.frames(q)
+        base_p = jnp.asarray(kin.base_pos, jnp.float32)[None]
+        base_r = quat_to_mat(jnp.asarray(kin.base_quat, jnp.float32))[None]
+        ps = jnp.concatenate([base_p, ps])
+        rs = jnp.concatenate([base_r, rs])
+        return ps[sphere_body] + jnp.einsum("sij,sj->si", rs[sphere_body], sphere_local[:, :3])
+
+    if id(kin) not in _CENTRES:
+        _CENTRES[id(kin)] = (kin, jax.jit(jax.vmap(one, in_axes=(0, None, None))))
+    return _CENTRES[id(kin)][1]
 
 
 def _compiled_distance(kin: PandaKinematics):
@@ -458,7 +481,16 @@ class CollisionChecker:
     `check`: a dropped pair can never come within the margin. `distance` is exact whenever
     the true distance is at most the margin and otherwise may over-estimate it (dropped
     obstacles are not looked at). `n_pairs` / `n_pairs_all`: tested vs all sphere-obstacle
-    pairs.
+    pairs of the kernel.
+
+    Clouds: obstacle spheres that share one radius, at least `cfg.cloud_tree_min` of them
+    (PSL's voxelised camera cloud: ~1,500 spheres, nearly all candidates of the distal robot
+    spheres, so the kernel cost ~4 ms per configuration and a compile per scene size), go to
+    a host k-d tree over their centres instead: the robot spheres are placed by one jitted
+    batched forward kinematics (its shape does not depend on the scene), and each is queried
+    for its nearest cloud centre within `margin` + its radius + the cloud radius. For spheres
+    of one radius the nearest centre is the nearest sphere, so the verdict and every distance
+    up to the margin are the same as the kernel's.
     """
 
     def __init__(
@@ -485,6 +517,25 @@ class CollisionChecker:
         )
         self.lower = np.asarray(self.kin.lower, np.float32)
         self.upper = np.asarray(self.kin.upper, np.float32)
+        self._tree = None
+        sr = np.asarray(obstacles.sphere_radius, np.float32)
+        if 0 < self.cfg.cloud_tree_min <= len(sr) and np.all(sr == sr[0]):
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(np.asarray(obstacles.sphere_pos, np.float64))
+            self._tree_radius = float(sr[0])
+            self._tree_bound = float(self.cfg.margin + self.sphere_local[:, 3].max() + sr[0] + 1e-3)
+            self._centres = _compiled_centres(self.kin)
+            self._centre_args = (
+                jnp.asarray(self.sphere_body.astype(np.int32)),
+                jnp.asarray(self.sphere_local),
+            )
+            obstacles = dataclasses.replace(
+                obstacles,
+                sphere_pos=np.zeros((0, 3), np.float32),
+                sphere_radius=np.zeros((0,), np.float32),
+            )
+        self._kernel = len(obstacles.box_pos) + len(obstacles.sphere_pos) > 0 or self._tree is None
         centre, rows, half, rnd = _rounded_box_params(obstacles)
         ball_c, ball_r = reach_balls(self.kin, self.sphere_body, self.sphere_local)
         reach = ball_r + self.sphere_local[:, 3] + self.cfg.margin
@@ -544,10 +595,21 @@ class CollisionChecker:
         qs = np.asarray(qs, np.float32).reshape(-1, 7)
         n = len(qs)
         size = _bucket(n, 1, base=4)  # 1, 4, 16, ...: one compile per bucket and scene size
-        pad = np.concatenate(
-            [qs, np.repeat(qs[-1:] if n else np.zeros((1, 7), np.float32), size - n, 0)]
+        pad = jnp.asarray(
+            np.concatenate(
+                [qs, np.repeat(qs[-1:] if n else np.zeros((1, 7), np.float32), size - n, 0)]
+            )
         )
-        return np.asarray(self._distance(jnp.asarray(pad), *self._args))[:n]
+        d = np.full(n, 1e3, np.float32)
+        if self._kernel:
+            d = np.asarray(self._distance(pad, *self._args))[:n]
+        if self._tree is not None and n:
+            c = np.asarray(self._centres(pad, *self._centre_args))[:n]  # [n, S, 3]
+            dist, _ = self._tree.query(c.reshape(-1, 3), distance_upper_bound=self._tree_bound)
+            dist = np.minimum(dist, 1e3).reshape(n, -1)  # none within the bound: inf
+            sd = dist - self._tree_radius - self.sphere_local[None, :, 3]
+            d = np.minimum(d, sd.min(1).astype(np.float32))
+        return d
 
     def in_limits(self, qs) -> np.ndarray:
         """Joint-limit test for `qs` [N, 7] (rad): bool [N]."""

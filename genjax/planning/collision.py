@@ -485,7 +485,7 @@ class CollisionChecker:
 
     Clouds: obstacle spheres that share one radius, at least `cfg.cloud_tree_min` of them
     (PSL's voxelised camera cloud: ~1,500 spheres, nearly all candidates of the distal robot
-    spheres, so the kernel cost ~4 ms per configuration and a compile per scene size), go to
+    spheres, so the kernel cost 1-4 ms per configuration and a compile per scene size), go to
     a host k-d tree over their centres instead: the robot spheres are placed by one jitted
     batched forward kinematics (its shape does not depend on the scene), and each is queried
     for its nearest cloud centre within `margin` + its radius + the cloud radius. For spheres

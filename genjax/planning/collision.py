@@ -409,6 +409,17 @@ def _bucket(n: int, low: int, base: int = 2) -> int:
     return max(low, k)
 
 
+def _place_spheres(kin: PandaKinematics, q, sphere_body, sphere_local) -> jax.Array:
+    """World centres [S, 3] of robot spheres (body index [S] into [link0, link1..hand], local
+    (x, y, z, r) [S, 4]) at arm joints `q` [7]."""
+    ps, rs, _, _ = kin.frames(q)
+    base_p = jnp.asarray(kin.base_pos, jnp.float32)[None]
+    base_r = quat_to_mat(jnp.asarray(kin.base_quat, jnp.float32))[None]
+    ps = jnp.concatenate([base_p, ps])
+    rs = jnp.concatenate([base_r, rs])
+    return ps[sphere_body] + jnp.einsum("sij,sj->si", rs[sphere_body], sphere_local[:, :3])
+
+
 _COMPILED: dict[int, tuple[PandaKinematics, object]] = {}
 _CENTRES: dict[int, tuple[PandaKinematics, object]] = {}
 
@@ -417,15 +428,8 @@ def _compiled_centres(kin: PandaKinematics):
     """One jitted batched robot-sphere placement per kinematics (qs [N, 7], sphere body [S],
     local (x, y, z, r) [S, 4] -> world centres [N, S, 3]), shared by every checker."""
 
-    def one(q, sphere_body, sphere_local):
-        ps, rs, _, _ = kin.frames(q)
-        base_p = jnp.asarray(kin.base_pos, jnp.float32)[None]
-        base_r = quat_to_mat(jnp.asarray(kin.base_quat, jnp.float32))[None]
-        ps = jnp.concatenate([base_p, ps])
-        rs = jnp.concatenate([base_r, rs])
-        return ps[sphere_body] + jnp.einsum("sij,sj->si", rs[sphere_body], sphere_local[:, :3])
-
     if id(kin) not in _CENTRES:
+        one = functools.partial(_place_spheres, kin)
         _CENTRES[id(kin)] = (kin, jax.jit(jax.vmap(one, in_axes=(0, None, None))))
     return _CENTRES[id(kin)][1]
 
@@ -437,12 +441,7 @@ def _compiled_distance(kin: PandaKinematics):
     culled pair lists only recompile when their padded sizes change."""
 
     def one(q, sphere_body, sphere_local, centre, rows, half, rnd):
-        ps, rs, _, _ = kin.frames(q)
-        base_p = jnp.asarray(kin.base_pos, jnp.float32)[None]
-        base_r = quat_to_mat(jnp.asarray(kin.base_quat, jnp.float32))[None]
-        ps = jnp.concatenate([base_p, ps])
-        rs = jnp.concatenate([base_r, rs])
-        c = ps[sphere_body] + jnp.einsum("sij,sj->si", rs[sphere_body], sphere_local[:, :3])
+        c = _place_spheres(kin, q, sphere_body, sphere_local)
         x = c[:, None, :] - centre  # [S, K, 3]: each sphere against its own candidate list
         # Rotation written out component-wise: elementwise ops fuse into one loop with the
         # final min (a dot or a gather of per-configuration values here runs memory-bound,
@@ -582,12 +581,7 @@ class CollisionChecker:
 
     def sphere_centres(self, q: jax.Array) -> jax.Array:
         """World centres [S, 3] (m) of the robot spheres at arm joints `q` [7] (rad)."""
-        ps, rs, _, _ = self.kin.frames(q)
-        base_p = jnp.asarray(self.kin.base_pos, jnp.float32)[None]
-        base_r = quat_to_mat(jnp.asarray(self.kin.base_quat, jnp.float32))[None]
-        ps = jnp.concatenate([base_p, ps])[self.sphere_body]
-        rs = jnp.concatenate([base_r, rs])[self.sphere_body]
-        return ps + jnp.einsum("sij,sj->si", rs, jnp.asarray(self.sphere_local[:, :3]))
+        return _place_spheres(self.kin, q, self.sphere_body, jnp.asarray(self.sphere_local))
 
     def distance(self, qs) -> np.ndarray:
         """Smallest robot-obstacle signed distance (m) for configurations `qs` [N, 7]: [N]

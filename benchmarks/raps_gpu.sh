@@ -1,4 +1,4 @@
-# GPU: RAPS-PPO (full preset, 4096 worlds) on the lift and door replicas in one device call,
+# GPU: RAPS-PPO (full preset, 2048 worlds) on the lift and door replicas in one device call,
 # each task under a wall-clock budget (compile included); partial curves reach $OUT as they go.
 # Usage (device tool): bash benchmarks/raps_gpu.sh [SECONDS_PER_TASK] [TASKS]
 source benchmarks/gpu_setup.sh

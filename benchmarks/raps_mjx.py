@@ -48,11 +48,11 @@ def configs(
     if seconds:
         ppo["max_seconds"] = seconds
     sets = sets or {}
-    cfg = apply_overrides(apply_overrides(PPOConfig(), ppo), sets.get("ppo"))
     raps = apply_overrides(RapsConfig(**preset["raps"]), sets.get("raps"))
-    if cfg.network.head_size == 0:  # the one-hot primitive logits: `ppo.network.head_*`
-        net = dataclasses.replace(cfg.network, head_size=raps.num_primitives)
-        cfg = dataclasses.replace(cfg, network=net)
+    # The one-hot primitive logits are the network's head (`ppo.network.head_*`), set before
+    # the overrides so that a head-only setting (`head_entropy_coef`) validates.
+    ppo.setdefault("network.head_size", raps.num_primitives)
+    cfg = apply_overrides(apply_overrides(PPOConfig(), ppo), sets.get("ppo"))
     return cfg, raps
 
 

@@ -208,9 +208,14 @@ def test_raps_mjx_makes_the_primitive_logits_the_network_head():
 
     mod = _load("raps_mjx")
     preset = EXPERIMENTS["raps_lift"].presets()["small"]
-    cfg, raps = mod.configs(preset, sets={"ppo": {"head_entropy_coef": "0.01"}})
+    cfg, raps = mod.configs(preset, sets={"ppo": {"head_entropy_coef": "0.02"}})
     assert raps.num_primitives == len(preset["raps"]["primitives"]) > 2
-    assert cfg.network.head_size == raps.num_primitives and cfg.head_entropy_coef == 0.01
+    assert cfg.network.head_size == raps.num_primitives and cfg.head_entropy_coef == 0.02
+    # The preset's exploration split, measured on a GPU (lift 99.9 %, door 100 %): the head
+    # keeps log-std 0 and the entropy bonus, the arguments start at log-std -1 without one.
+    cfg, _ = mod.configs(EXPERIMENTS["raps_door"].presets()["full"])
+    assert (cfg.num_envs, cfg.entropy_coef, cfg.head_entropy_coef) == (2048, 0.0, 0.01)
+    assert (cfg.network.init_log_std, cfg.network.head_init_log_std) == (-1.0, 0.0)
     sub = {"primitives": "grasp,lift", "steps": "20,20"}
     cfg, raps = mod.configs(preset, num_envs=8, sets={"raps": sub})
     assert (raps.num_primitives, cfg.network.head_size, cfg.num_envs) == (2, 2, 8)

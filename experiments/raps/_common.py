@@ -1,6 +1,15 @@
 """Shared RAPS-PPO settings: robosuite primitive subset, 5 primitives per episode, discount
 1 - 1/H = 0.8 (thesis), PPO hyper-parameters of the thesis' PPO table (lr 3e-4, clip 0.2,
-entropy 0.01, GAE 0.95, grad norm 0.5, 10 minibatches)."""
+GAE 0.95, grad norm 0.5, 10 minibatches).
+
+Exploration is split between the two parts of the hybrid action: the one-hot primitive
+logits are the network's head (`benchmarks/raps_mjx.py` sets `head_size` to the number of
+primitives) with initial log-std 0 and the thesis' entropy bonus 0.01, while the primitive
+arguments start at log-std -1 with no entropy bonus. Measured (H200, 2048 worlds,
+`benchmarks/results/2026-12-24_raps_head_lift_door_h200.json`): lift 99.9 % and door 100 %
+in the final evaluation after 1.33M / 1.13M primitive steps. With one shared log-std and
+entropy bonus, lift's choice of primitive stopped exploring before it found `lift`
+(0 % in evaluation, `2026-12-24_raps_lift_2048_h100.json`)."""
 
 from __future__ import annotations
 
@@ -36,7 +45,10 @@ def ppo(num_envs: int, num_updates: int, updates_per_call: int, num_eval: int) -
         "learning_rate": 3e-4,
         "lr_schedule": "fixed",
         "clip_eps": 0.2,
-        "entropy_coef": 0.01,
+        "entropy_coef": 0.0,
+        "head_entropy_coef": 0.01,
+        "network.init_log_std": -1.0,
+        "network.head_init_log_std": 0.0,
         "max_grad_norm": 0.5,
         "num_updates": num_updates,
         "updates_per_call": updates_per_call,
@@ -48,6 +60,6 @@ def ppo(num_envs: int, num_updates: int, updates_per_call: int, num_eval: int) -
 
 def presets() -> dict[str, dict[str, dict[str, Any]]]:
     return {
-        "full": {"env": {}, "raps": dict(RAPS), "ppo": ppo(4096, 200, 10, 1024)},
+        "full": {"env": {}, "raps": dict(RAPS), "ppo": ppo(2048, 200, 10, 1024)},
         "small": {"env": {}, "raps": dict(RAPS), "ppo": ppo(64, 24, 4, 64)},
     }

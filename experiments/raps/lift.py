@@ -1,4 +1,4 @@
-"""RAPS-PPO on the block-lift replica (`raps_lift`): `full` = 4096 worlds (one GPU),
+"""RAPS-PPO on the block-lift replica (`raps_lift`): `full` = 2048 worlds (one GPU),
 `small` = 64 worlds, a few CPU minutes."""
 
 from experiments.raps._common import presets

@@ -13,6 +13,7 @@ import pytest
 from genjax.planning import (
     ACC_LIMITS,
     VEL_LIMITS,
+    CheckerConfig,
     CollisionChecker,
     ExpertConfig,
     Obstacles,
@@ -95,13 +96,14 @@ def _mujoco_penetrates(m, d, obs_ids, q, link0_body) -> bool:
 
 
 @needs_menagerie
-def test_checker_conservative_vs_mujoco_mesh_panda():
+@pytest.mark.parametrize("fine_hand", [False, True])
+def test_checker_conservative_vs_mujoco_mesh_panda(fine_hand):
     boxes = [
         ((0.45, 0.0, 0.4), (1, 0, 0, 0), (0.05, 0.3, 0.3)),
         ((0.3, 0.35, 0.55), (0.9238795, 0.3826834, 0, 0), (0.12, 0.02, 0.2)),
         ((0.0, -0.45, 0.3), (0.9659258, 0, 0, 0.258819), (0.2, 0.05, 0.3)),
     ]
-    checker = CollisionChecker(Obstacles.make(boxes=boxes))
+    checker = CollisionChecker(Obstacles.make(boxes=boxes), CheckerConfig(fine_hand=fine_hand))
     m, d, obs_ids = _mujoco_scene(boxes)
     rng = np.random.default_rng(0)
     qs = rng.uniform(checker.lower, checker.upper, (1500, 7))
@@ -111,6 +113,46 @@ def test_checker_conservative_vs_mujoco_mesh_panda():
     assert hits.sum() > 50  # the scene is busy enough to test anything
     # Conservative even without the 1 cm margin: MuJoCo penetration => spheres overlap.
     assert np.all(dist[hits] < 0.0), f"{np.sum(dist[hits] >= 0)} false free configs"
+
+
+@needs_menagerie
+def test_fine_hand_spheres_cover_the_meshes_and_bulge_less():
+    """FINE_SPHERES cover fresh samples of the hand's and finger's collision hulls (not the
+    fit's own) and reach at most their fitted tolerance beyond them; the first model's
+    hand bulges 3.2 cm. Small obstacles 2 cm off the hand are collisions for the first
+    model and free, beyond the 1 cm margin, for the fine one."""
+    import trimesh
+
+    from genjax.planning.collision import FINE_SPHERES, PANDA_SPHERES
+    from genjax.planning.sphere_fit import bulge, collision_points
+
+    xml = os.path.join(os.environ["MENAGERIE_ROOT"], "franka_emika_panda", "panda.xml")
+    m = mujoco.MjModel.from_xml_path(xml)
+    for body, key, tol in (("hand", "hand", 0.0125), ("left_finger", "finger", 0.0085)):
+        pts = collision_points(m, body)
+        fine = np.array(FINE_SPHERES[key])
+        hull = trimesh.convex.convex_hull(pts)
+        fresh = np.concatenate(
+            [hull.vertices, trimesh.sample.sample_surface(hull, 3000, seed=7)[0]]
+        )
+        gap = (np.linalg.norm(fresh[:, None] - fine[None, :, :3], axis=-1) - fine[:, 3]).min(1)
+        assert gap.max() < 1e-3, f"{body}: a hull point {gap.max():.4f} m outside every sphere"
+        assert bulge(pts, fine) <= tol + 1e-4
+        assert bulge(pts, np.array(PANDA_SPHERES[key])) > tol + 0.004
+    q = np.array([0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.785])
+    d = mujoco.MjData(m)
+    d.qpos[:7] = q
+    mujoco.mj_kinematics(m, d)
+    hand = m.body("hand").id
+    # 4 mm obstacles (hand frame): 2.1 cm beyond the hand's end (its mesh ends at y = 0.104),
+    # and between the open fingers 2 cm below the hand (its mesh ends at z = 0.066)
+    for local, fine_d in (((0.0, 0.125, 0.03), 0.0139), ((0.0, 0.0, 0.09), 0.0105)):
+        at = d.xpos[hand] + d.xmat[hand].reshape(3, 3) @ np.array(local)
+        obs = Obstacles.make(spheres=[(at, 0.004)])
+        coarse = CollisionChecker(obs).distance(q[None])[0]
+        fine = CollisionChecker(obs, CheckerConfig(fine_hand=True)).distance(q[None])[0]
+        assert coarse < 0.01 < fine  # the 1 cm margin: a collision only for the first model
+        np.testing.assert_allclose(fine, fine_d, atol=5e-4)
 
 
 def test_motion_validator_catches_thin_obstacle():

@@ -107,6 +107,48 @@ PANDA_SPHERES: dict[str, tuple[tuple[float, float, float, float], ...]] = {
     ),
 }
 
+#: The hand and finger fitted with a bounded bulge (`genjax.planning.sphere_fit`,
+#: `python -m genjax.planning.sphere_fit --tol hand=0.012,left_finger=0.008`): no sphere
+#: reaches more than 1.25 cm beyond the hand's collision hull (PANDA_SPHERES' 6: 3.2 cm) or
+#: 0.85 cm beyond the finger's, pads included (PANDA_SPHERES' 3: 1.3 cm), at 18 + 2 x 9
+#: spheres instead of 6 + 2 x 3. Chosen by `CheckerConfig.fine_hand` (off by default: in
+#: PSL's PickPlaceCanBread it did not free the bread pre-grasps blocked at 0 and +2 cm, and
+#: solved 3 of seeds 21-31 vs 4 with the first model,
+#: `benchmarks/results/2026-12-24_psl_fine_hand_canbread_cpu.json`).
+FINE_SPHERES: dict[str, tuple[tuple[float, float, float, float], ...]] = {
+    "hand": (
+        (+0.0014, -0.0050, +0.0101, 0.0407),
+        (+0.0014, +0.0700, +0.0161, 0.0361),
+        (+0.0014, -0.0740, +0.0431, 0.0314),
+        (-0.0016, -0.0560, +0.0041, 0.0328),
+        (+0.0014, +0.0340, +0.0161, 0.0388),
+        (-0.0016, +0.0760, +0.0461, 0.0316),
+        (+0.0014, -0.0320, +0.0431, 0.0325),
+        (+0.0014, +0.0190, +0.0461, 0.0317),
+        (-0.0016, -0.0830, +0.0041, 0.0285),
+        (-0.0016, +0.0370, +0.0461, 0.0315),
+        (+0.0014, -0.0410, +0.0101, 0.0360),
+        (+0.0014, -0.0830, +0.0431, 0.0293),
+        (-0.0046, -0.0110, +0.0491, 0.0281),
+        (-0.0046, -0.0800, -0.0199, 0.0146),
+        (-0.0016, +0.0430, +0.0131, 0.0381),
+        (-0.0046, -0.0590, +0.0491, 0.0281),
+        (-0.0016, +0.0730, +0.0281, 0.0342),
+        (-0.0286, +0.0070, +0.0011, 0.0148),
+    ),
+    "finger": (
+        (+0.0015, +0.0150, +0.0121, 0.0165),
+        (+0.0015, +0.0090, +0.0391, 0.0162),
+        (-0.0015, +0.0120, +0.0211, 0.0167),
+        (-0.0015, +0.0120, +0.0091, 0.0163),
+        (-0.0015, +0.0060, +0.0481, 0.0138),
+        (-0.0015, +0.0180, +0.0091, 0.0163),
+        (-0.0015, +0.0120, +0.0241, 0.0166),
+        (+0.0015, +0.0150, +0.0091, 0.0174),
+        (+0.0015, +0.0060, +0.0031, 0.0115),
+    ),
+}
+
 #: Finger body origin in the hand frame (menagerie: both fingers at z = 0.0584 m; the right
 #: finger is the left one turned 180 deg about z, and each slides along its own +y).
 _FINGER_Z = 0.0584
@@ -137,6 +179,10 @@ class CheckerConfig:
     include_base: bool = cfg_lib.field(
         False,
         doc="Also check link0 (static base; its spheres reach 5 cm below z=0, so a table the robot stands on would always collide).",
+    )
+    fine_hand: bool = cfg_lib.field(
+        False,
+        doc="Hand and fingers by FINE_SPHERES (at most 1.25 / 0.85 cm beyond their meshes, 36 spheres) instead of PANDA_SPHERES' 12 (3.2 / 1.3 cm).",
     )
     cloud_tree_min: int = cfg_lib.field(
         64,
@@ -297,19 +343,20 @@ def default_kinematics() -> PandaKinematics:
 
 
 def _robot_spheres(
-    finger_opening: float, held: np.ndarray | None, include_base: bool
+    finger_opening: float, held: np.ndarray | None, include_base: bool, fine_hand: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """(body index per sphere [S] into [link0, link1..hand], local (x,y,z,r) [S, 4])."""
+    table = {**PANDA_SPHERES, **FINE_SPHERES} if fine_hand else PANDA_SPHERES
     idx, local = [], []
     for b, name in enumerate(("link0",) + _CHAIN):
         if name == "link0" and not include_base:
             continue
-        for s in PANDA_SPHERES[name]:
+        for s in table[name]:
             idx.append(b)
             local.append(s)
     hand = len(_CHAIN)
     for sign in (1.0, -1.0):  # left finger, right finger (turned 180 deg about z)
-        for x, y, z, r in PANDA_SPHERES["finger"]:
+        for x, y, z, r in table["finger"]:
             idx.append(hand)
             local.append((sign * x, sign * (y + finger_opening), z + _FINGER_Z, r))
     if held is not None:
@@ -512,7 +559,7 @@ class CollisionChecker:
             s = np.array([[*held_sphere[0], held_sphere[1]]], np.float32)
             held = s if held is None else np.concatenate([held, s])
         self.sphere_body, self.sphere_local = _robot_spheres(
-            self.cfg.finger_opening, held, self.cfg.include_base
+            self.cfg.finger_opening, held, self.cfg.include_base, self.cfg.fine_hand
         )
         self.lower = np.asarray(self.kin.lower, np.float32)
         self.upper = np.asarray(self.kin.upper, np.float32)

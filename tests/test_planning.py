@@ -115,6 +115,28 @@ def test_checker_conservative_vs_mujoco_mesh_panda(fine_hand):
     assert np.all(dist[hits] < 0.0), f"{np.sum(dist[hits] >= 0)} false free configs"
 
 
+def test_fit_spheres_covers_a_box_within_its_tolerance():
+    """The bounded-bulge fitter on a 6 x 4 x 2 cm box: every fresh surface sample (not the
+    fit's own) within 1 mm of some sphere, no sphere more than tol + pad beyond the box, and
+    a tighter tolerance needs more spheres."""
+    import trimesh
+
+    from genjax.planning.sphere_fit import PAD, bulge, fit_spheres
+
+    half = np.array([0.03, 0.02, 0.01])
+    corners = np.array(np.meshgrid(*[[-1, 1]] * 3, indexing="ij")).reshape(3, -1).T * half
+    counts = []
+    for tol in (0.008, 0.004):
+        s = fit_spheres(corners, tol)
+        box = trimesh.convex.convex_hull(corners)
+        fresh = trimesh.sample.sample_surface(box, 2000, seed=3)[0]
+        gap = (np.linalg.norm(fresh[:, None] - s[None, :, :3], axis=-1) - s[:, 3]).min(1)
+        assert gap.max() < 1e-3
+        assert bulge(corners, s) <= tol + PAD + 1e-6
+        counts.append(len(s))
+    assert counts[1] > counts[0] > 1
+
+
 @needs_menagerie
 def test_fine_hand_spheres_cover_the_meshes_and_bulge_less():
     """FINE_SPHERES cover fresh samples of the hand's and finger's collision hulls (not the

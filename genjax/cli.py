@@ -386,7 +386,7 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     return 0
 
 
-def _export(run_dir: str, out: str, result=None, env=None) -> str:
+def _export(run_dir: str, out: str, result=None, env=None, best: bool = False) -> str:
     from genjax.export import export_policy
 
     with open(os.path.join(run_dir, "config.json")) as f:
@@ -400,8 +400,14 @@ def _export(run_dir: str, out: str, result=None, env=None) -> str:
         env_cfg = from_dict(type(envs_mjx.default_config(record["skill"])), record["env"])
         ppo_cfg = from_dict(PPOConfig, record["ppo"])
         env = envs_mjx.make(record["skill"], config=env_cfg)
-        result = restore_policy(os.path.abspath(os.path.join(run_dir, "checkpoints")), env, ppo_cfg)
+        result = restore_policy(
+            os.path.abspath(os.path.join(run_dir, "checkpoints")), env, ppo_cfg, best=best
+        )
     obs_stats, policy_vars = result.params
+    which = {"policy": "last", "update": result.metrics.get("update")}
+    if result.best_metrics is not None:
+        which = {"policy": "best", "update": result.best_metrics.get("update")}
+        which["eval_success_rate"] = result.best_metrics.get("eval/success_rate")
     path = export_policy(
         out,
         policy_vars,
@@ -413,6 +419,7 @@ def _export(run_dir: str, out: str, result=None, env=None) -> str:
             "skill": record["skill"],
             "env_config": record["env"],
             "preset": record.get("preset"),
+            **which,
         },
     )
     print(f"[genjax] exported policy to {path}", flush=True)
@@ -428,12 +435,18 @@ def cmd_export(argv: list[str]) -> int:
     )
     p.add_argument("run_dir", help="a `genjax train` output directory")
     p.add_argument("--out", required=True, help="export directory")
+    p.add_argument(
+        "--best",
+        action="store_true",
+        help="the best held-out evaluation's policy (checkpointed by keep_best runs), "
+        "not the newest checkpoint's",
+    )
     args = p.parse_args(argv)
     if not os.path.exists(os.path.join(args.run_dir, "config.json")):
         print(f"genjax export: error: run_dir: no config.json in {args.run_dir}", file=sys.stderr)
         return 2
     try:
-        _export(args.run_dir, args.out)
+        _export(args.run_dir, args.out, best=args.best)
     except (ConfigError, FileNotFoundError) as e:
         print(f"genjax export: error: {e}", file=sys.stderr)
         return 2

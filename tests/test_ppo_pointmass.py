@@ -262,10 +262,22 @@ def test_early_stop_after_patience_updates_without_a_better_evaluation(tmp_path)
     assert result.best_metrics["update"] == best[2]
     with open(tmp_path / "ckpt" / "best_eval.json") as f:
         assert json.load(f)["update"] == best[2]
-    # Resumed, the run keeps counting from the stored best: one more update, then it stops.
+    # Resumed, the run keeps counting from the stored best: one more update, then it stops,
+    # and returns the earlier process's best policy (checkpointed in `best/`).
     more = []
-    train(FarIsSuccess(), config, lambda s, m: more.append(m), checkpoint_dir=ckpt, resume=True)
+    resumed = train(FarIsSuccess(), config, lambda s, m: more.append(m), checkpoint_dir=ckpt,
+                    resume=True)  # fmt: skip
     assert [int(m["update"]) for m in more] == [stopped + 1], more
+    assert resumed.best_metrics["update"] == best[2]
+    jax.tree.map(np.testing.assert_array_equal, resumed.params, result.params)
+    # `genjax export --best` reads the same policy back without training.
+    from genjax.rl.ppo.train import restore_policy
+
+    back = restore_policy(ckpt, FarIsSuccess(), config, best=True)
+    assert back.best_metrics["update"] == best[2]
+    jax.tree.map(np.testing.assert_array_equal, back.params, result.params)
+    newest = restore_policy(ckpt, FarIsSuccess(), config)
+    assert newest.best_metrics is None and int(newest.metrics["update"]) == stopped + 1
     # Patience 0 (the default): no early stop.
     plain = []
     train(FarIsSuccess(), dataclasses.replace(config, early_stop_patience=0, num_updates=8),

@@ -221,6 +221,9 @@ class TrainState:
 #: any update count, so those episodes differ from every periodic evaluation's.
 RESCORE_FOLD = 2**31 - 1
 
+#: Sub-directory of `checkpoint_dir` holding the best evaluation's policy (`keep_best`).
+BEST_DIR = "best"
+
 
 class TrainResult(NamedTuple):
     """What `train` returns.
@@ -611,14 +614,25 @@ def train(
     last_episode: dict[str, float] = {}
     best: tuple[tuple[float, float], Any, dict] | None = None  # (score, host params, metrics)
     # The best evaluation's (score, update) of the whole run, written beside the checkpoints
-    # (`best_eval.json`) so early stopping counts across a resume; the best *policy* is only
-    # kept in this process (`keep_best`).
+    # (`best_eval.json`) so early stopping counts across a resume.
     best_eval: tuple[tuple[float, float], int] | None = None
     best_path = None if checkpoint_dir is None else os.path.join(checkpoint_dir, "best_eval.json")
     if best_path is not None and resume and os.path.exists(best_path):
         with open(best_path) as f:
             stored_best = json.load(f)
         best_eval = (tuple(stored_best["score"]), int(stored_best["update"]))
+    # `keep_best`: the best evaluation's policy is also checkpointed (`BEST_DIR`), so a run
+    # cut before its final export, or resumed, keeps it (`genjax export --best`).
+    best_ckpt = None
+    if checkpoint_dir is not None and config.keep_best and evaluator is not None:
+        from genjax.checkpoint import Checkpointer
+
+        best_ckpt = Checkpointer(os.path.join(checkpoint_dir, BEST_DIR), keep=1)
+        step_b = best_ckpt.latest_step() if resume else None
+        if step_b is not None:
+            template = jax.device_get((ts.obs_stats, ts.params["policy"]))
+            tree, meta = best_ckpt.restore(step_b, template)
+            best = (tuple(meta["score"]), jax.device_get(tree), dict(meta["metrics"]))
 
     def save(update: int):
         meta = {
@@ -671,6 +685,8 @@ def train(
             score = (metrics.get("eval/success_rate", 0.0), metrics.get("eval/episode_reward", 0.0))
             if config.keep_best and (best is None or score > best[0]):
                 best = (score, jax.device_get((ts.obs_stats, ts.params["policy"])), dict(metrics))
+                if best_ckpt is not None:
+                    best_ckpt.save(update, best[1], {"score": list(score), "metrics": best[2]})
             if best_eval is None or score > best_eval[0]:
                 best_eval = (score, update)
                 if best_path is not None:
@@ -688,6 +704,8 @@ def train(
         if ckpt.latest_step() != update:
             save(update)
         ckpt.close()
+    if best_ckpt is not None:
+        best_ckpt.close()
     params, best_metrics = (ts.obs_stats, ts.params["policy"]), None
     if best is not None and best[2]["update"] != metrics.get("update"):
         params = jax.tree.map(jnp.asarray, best[1])
@@ -708,9 +726,13 @@ def train(
     )
 
 
-def restore_policy(checkpoint_dir: str, env: Env, config: PPOConfig) -> TrainResult:
+def restore_policy(
+    checkpoint_dir: str, env: Env, config: PPOConfig, best: bool = False
+) -> TrainResult:
     """The policy of the newest checkpoint in `checkpoint_dir` of a run of `env`/`config`
-    (for `genjax export`); `state` is the restored `TrainState`."""
+    (for `genjax export`); `state` is the restored `TrainState`. `best`: the best held-out
+    evaluation's policy instead (`keep_best` runs checkpoint it in `BEST_DIR`; `state` is
+    then the newest checkpoint's, `best_metrics` that evaluation's metrics)."""
     from genjax.checkpoint import restore_latest
 
     got = restore_latest(checkpoint_dir)
@@ -739,10 +761,22 @@ def restore_policy(checkpoint_dir: str, env: Env, config: PPOConfig) -> TrainRes
         else:
             leaves.append(jnp.asarray(arr, leaf.dtype).reshape(leaf.shape))
     (ts,) = jax.tree_util.tree_unflatten(treedef, leaves)
+    params, best_metrics = (ts.obs_stats, ts.params["policy"]), None
+    if best:
+        best_dir = os.path.join(checkpoint_dir, BEST_DIR)
+        got_best = restore_latest(best_dir, jax.device_get(params))
+        if got_best is None:
+            raise FileNotFoundError(
+                f"best: no best-policy checkpoint in {best_dir} (a keep_best run that "
+                "evaluated writes one)"
+            )
+        _, params, meta = got_best
+        params, best_metrics = jax.tree.map(jnp.asarray, params), dict(meta["metrics"])
     return TrainResult(
         make_policy=networks.make_inference_fn,
-        params=(ts.obs_stats, ts.params["policy"]),
+        params=params,
         metrics={"update": float(ts.update_step)},
         networks=networks,
         state=ts,
+        best_metrics=best_metrics,
     )

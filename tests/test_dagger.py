@@ -287,6 +287,25 @@ def test_max_seconds_stops_early_then_evaluates_and_checkpoints(tmp_path, toy_ru
     assert Checkpointer(ck).latest_step() == 1
 
 
+def test_teacher_export_refuses_an_env_of_another_observation_size(tmp_path):
+    """An export's teacher checks the observation size its env config builds (an env field
+    added later with an observation-changing default) with a one-line error."""
+    from envs_mjx.core.config import ConfigError
+    from genjax.export import export_policy
+    from genjax.imitation.dagger import load_teacher
+    from genjax.normalize import init_stats
+    from genjax.rl.ppo.networks import NetworkConfig, make_ppo_networks
+
+    nets = make_ppo_networks(5, 2, NetworkConfig(policy_hidden=(8,), value_hidden=(8,)))
+    params = nets.init(jax.random.PRNGKey(0))
+    path = export_policy(str(tmp_path / "t"), params["policy"], init_stats(5), nets.config, 5, 2,
+                         metadata={"skill": "pick", "env_config": {}})  # fmt: skip
+    _, _, teacher = load_teacher(path)
+    assert teacher(jnp.zeros((3, 5))).shape == (3, 2)
+    with pytest.raises(ConfigError, match=r"^teachers: .* exported for 5 observations .* 7"):
+        jax.jit(teacher)(jnp.zeros((3, 7)))
+
+
 # ----------------------------------------------------------------------------- pick (slow)
 
 

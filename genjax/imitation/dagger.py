@@ -554,7 +554,18 @@ def load_teacher(path: str) -> tuple[str, dict, TeacherFn]:
         meta = pol.config.get("metadata", {})
         if "skill" not in meta:
             raise ConfigError(f"teachers: {path}/policy.json has no metadata.skill")
-        return meta["skill"], dict(meta.get("env_config", {})), lambda obs: pol(obs)
+        n_obs = int(pol.config["obs_size"])
+
+        def teacher(obs):  # the size is static: checked once, when the caller traces
+            if obs.shape[-1] != n_obs:
+                raise ConfigError(
+                    f"teachers: {path} was exported for {n_obs} observations but its env "
+                    f"config builds {obs.shape[-1]} (an env field added since, whose default "
+                    "changes the observation? set it with --env.FIELD)"
+                )
+            return pol(obs)
+
+        return meta["skill"], dict(meta.get("env_config", {})), teacher
     cfg_path = os.path.join(path, "config.json")
     if os.path.exists(cfg_path):
         import envs_mjx

@@ -171,7 +171,7 @@ def test_grasp_handle_multi_handle_wiring_traces():
     assert env._grasp_pos.shape == (6, 8, 3) and env._keypoints.shape == (6, 16, 3)
     assert len(env.ids.handle_geoms) == 10 and env.mj_model.nuserdata == 1
     s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    assert s.obs.shape == (73,) and s.data.userdata.shape == (1,)
+    assert s.obs.shape == (73 + 9 + 7,) and s.data.userdata.shape == (1,)
     s1 = jax.eval_shape(env.step, s, jax.ShapeDtypeStruct((6,), jnp.float32))
     assert s1.obs.shape == s.obs.shape
 

@@ -251,7 +251,7 @@ def _check_batch(env, steps=2):
 
 @pytest.mark.slow
 def test_grasp_handle_shapes_and_filter(grasp_env):
-    assert grasp_env.observation_size == 73 and grasp_env.action_size == 6
+    assert grasp_env.observation_size == 73 + 9 + 7 and grasp_env.action_size == 6
     s = _check_batch(grasp_env)
     assert {
         f"reward/{k}"

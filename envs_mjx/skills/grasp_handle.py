@@ -236,12 +236,13 @@ class GraspHandleConfig(ArticulatedSkillConfig):
         choices=(5, 6),
     )
     obs_grasp_target: bool = field(
-        False,
+        True,
         doc="append the reward's nearest scored pre-grasp to the observation: its position (m), "
-        "closing and approach axes in the TCP frame (a privileged teacher input)",
+        "closing and approach axes in the TCP frame (a privileged teacher input; with "
+        "obs_arm_joints PPO door + bar 92.5 vs 67.4 % held-out, 2026-12-24)",
     )
     obs_arm_joints: bool = field(
-        False, doc="append the arm's 7 joint positions, scaled to [-1, 1] over their limits"
+        True, doc="append the arm's 7 joint positions, scaled to [-1, 1] over their limits"
     )
     pull_steps: int = field(40, doc="scripted pulling steps after closing", low=1)
     pull_distance: float = field(

@@ -323,7 +323,17 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
         f"updates={ppo_cfg.updates_total()} backend={jax.default_backend()} out={args.out}",
         flush=True,
     )
+    # The pre-grasps this run keeps (`GRASP_KEEP`): a resumed run, an export and a teacher
+    # rebuilt elsewhere use the same ones (another backend's grasp check keeps a few others)
+    if args.resume:
+        env_cfg = with_run_grasps(args.out, env_cfg)
     env = envs_mjx.make(args.skill, config=env_cfg)
+    keep_path = os.path.join(args.out, GRASP_KEEP)
+    if getattr(env, "grasp_keep", None) is not None and not (
+        args.resume and os.path.exists(keep_path)
+    ):
+        atomic.write_json(keep_path, {"grasp_keep": [int(i) for i in env.grasp_keep],
+                                      "backend": jax.default_backend()})  # fmt: skip
     total = (
         ppo_cfg.updates_total() * ppo_cfg.num_envs * ppo_cfg.unroll_length * ppo_cfg.action_repeat
     )
@@ -386,6 +396,32 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     return 0
 
 
+#: A `genjax train` run's kept pre-grasp candidates (`grasp_keep` of pick/place/grasp_handle/
+#: open/close), written when its env is first built.
+GRASP_KEEP = "grasp_keep.json"
+
+
+def with_run_grasps(run_dir: str, env_cfg):
+    """`env_cfg` with `grasp_keep` = the run's recorded set (`GRASP_KEEP`) when it has one
+    and `env_cfg` names none."""
+    import dataclasses
+
+    path = os.path.join(run_dir, GRASP_KEEP)
+    if not hasattr(env_cfg, "grasp_keep") or env_cfg.grasp_keep or not os.path.exists(path):
+        return env_cfg
+    with open(path) as f:
+        return dataclasses.replace(env_cfg, grasp_keep=tuple(json.load(f)["grasp_keep"]))
+
+
+def env_record_with_grasps(env_record: dict, env) -> dict:
+    """A run's env config record plus `grasp_keep` = the candidates `env` kept (when its
+    config has the field and it ran a check or was given a set)."""
+    keep = getattr(env, "grasp_keep", None)
+    if keep is None or "grasp_keep" not in env_record:
+        return dict(env_record)
+    return {**env_record, "grasp_keep": [int(i) for i in keep]}
+
+
 def _export(run_dir: str, out: str, result=None, env=None, best: bool = False) -> str:
     from genjax.export import export_policy
 
@@ -398,6 +434,7 @@ def _export(run_dir: str, out: str, result=None, env=None, best: bool = False) -
         from genjax.rl.ppo.train import restore_policy
 
         env_cfg = from_dict(type(envs_mjx.default_config(record["skill"])), record["env"])
+        env_cfg = with_run_grasps(run_dir, env_cfg)
         ppo_cfg = from_dict(PPOConfig, record["ppo"])
         env = envs_mjx.make(record["skill"], config=env_cfg)
         result = restore_policy(
@@ -417,7 +454,8 @@ def _export(run_dir: str, out: str, result=None, env=None, best: bool = False) -
         int(env.action_size),
         metadata={
             "skill": record["skill"],
-            "env_config": record["env"],
+            # with the pre-grasps the policy trained on: a rebuild elsewhere uses them
+            "env_config": env_record_with_grasps(record["env"], env),
             "preset": record.get("preset"),
             **which,
         },

@@ -64,6 +64,27 @@ def test_resume_may_change_budgets_not_the_learning_config():
         cli.check_resume(lr, old, "run")
 
 
+def test_a_runs_grasp_set_rebuilds_its_env_and_travels_with_its_export(tmp_path):
+    """A run's recorded pre-grasps (`grasp_keep.json`) rebuild its env on resume / export /
+    as a teacher, unless the config names its own; an export's env record carries them."""
+    import dataclasses
+    import types
+
+    import envs_mjx
+
+    cfg = envs_mjx.default_config("grasp_handle")
+    assert cli.with_run_grasps(str(tmp_path), cfg) is cfg  # no record: unchanged
+    (tmp_path / cli.GRASP_KEEP).write_text(json.dumps({"grasp_keep": [1, 4, 9]}))
+    assert cli.with_run_grasps(str(tmp_path), cfg).grasp_keep == (1, 4, 9)
+    own = dataclasses.replace(cfg, grasp_keep=(2,))
+    assert cli.with_run_grasps(str(tmp_path), own).grasp_keep == (2,)
+    record = {"grasp_keep": [], "num_grasps": 128}
+    env = types.SimpleNamespace(grasp_keep=np.array([3, 7]))
+    assert cli.env_record_with_grasps(record, env) == {"grasp_keep": [3, 7], "num_grasps": 128}
+    none = types.SimpleNamespace(grasp_keep=None)
+    assert cli.env_record_with_grasps(record, none) == record
+
+
 def test_train_resume_export_round_trip(tmp_path):
     run = str(tmp_path / "run")
     assert cli.main(["train", "pick", "--preset", "quick", "--out", run, "--updates", "2", *TINY]) == 0

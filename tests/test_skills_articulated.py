@@ -225,6 +225,22 @@ def test_grasp_handle_start_distribution(sampling):
 _SMALL = dict(grasp_candidates=32, num_grasps=16, robot_source="gymnasium_robotics")
 
 
+def test_grasp_keep_takes_the_named_candidates_without_a_check(capsys):
+    """`grasp_keep` (a trained run's kept set): exactly those candidates, no grasp check;
+    indices that cannot be candidates fail on one line naming the field."""
+    from envs_mjx.core.config import ConfigError
+
+    every = envs_mjx.make("grasp_handle", grasp_check=False, **_SMALL)
+    kept = envs_mjx.make("grasp_handle", grasp_keep=(0, 2, 5, 31), **_SMALL)
+    assert "4 of 32 pre-grasps" in capsys.readouterr().out
+    np.testing.assert_array_equal(kept.grasp_keep, [0, 2, 5, 31])
+    np.testing.assert_allclose(kept.grasps.pos, np.asarray(every.grasps.pos)[[0, 2, 5, 31]])
+    assert every.grasp_keep is None  # no check ran: nothing to record
+    for bad in ((0, 32), (3, 3)):
+        with pytest.raises(ConfigError, match=r"^grasp_keep: expected distinct"):
+            envs_mjx.make("grasp_handle", grasp_keep=bad, **_SMALL)
+
+
 @pytest.fixture(scope="module")
 def grasp_env():
     return envs_mjx.make("grasp_handle", **_SMALL)

@@ -266,6 +266,25 @@ def filter_grasps(
     return grasps.take(np.concatenate(flags))
 
 
+def grasp_keep_mask(indices, n: int) -> np.ndarray:
+    """bool [n]: the candidates named by `indices` (an env's `grasp_keep`: the kept set of a
+    trained run, so a rebuild on another backend, whose check can keep a few others, sees
+    the trained pre-grasps); ConfigError naming `grasp_keep` unless they are distinct
+    indices in [0, n)."""
+    from envs_mjx.core.config import ConfigError
+
+    idx = np.asarray(indices, np.int64).ravel()
+    if idx.size == 0 or idx.min() < 0 or idx.max() >= n or np.unique(idx).size != idx.size:
+        raise ConfigError(
+            f"grasp_keep: expected distinct candidate indices in [0, {n}), got {idx.size} "
+            f"in [{idx.min() if idx.size else '-'}, {idx.max() if idx.size else '-'}] "
+            "(recorded for another grasp_candidates or asset?)"
+        )
+    mask = np.zeros(n, bool)
+    mask[idx] = True
+    return mask
+
+
 def grasp_check_line(owner: str, subject: str, ok: np.ndarray, groups: list | None = None) -> str:
     """The log line an env prints after its scripted grasp check: how many of the candidate
     pre-grasps of `subject` passed (`ok`: bool [N]) and, for a multi-object/handle batch

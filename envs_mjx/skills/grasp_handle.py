@@ -34,7 +34,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.assets._grasps import grasp_check_line
+from envs_mjx.assets._grasps import grasp_check_line, grasp_keep_mask
 from envs_mjx.assets._parallel import seeded_thread_map
 from envs_mjx.assets.articulated import (
     ArticulatedConfig,
@@ -127,6 +127,13 @@ class ArticulatedSkillConfig:
     )
     grasp_check: bool = field(
         True, doc="keep only candidates whose scripted close+pull holds the handle"
+    )
+    grasp_keep: tuple[int, ...] = field(
+        (),
+        doc="candidate indices to keep instead of running the check (one object/handle): a trained run's set "
+        "(`genjax train` records it; exports carry it), so a rebuild on another backend sees "
+        "the trained pre-grasps (the check on a CPU kept 1137 of 2500 where a GPU kept 1143, "
+        "and num_grasps spreads over the kept list: most of the 128 then differ)",
     )
     episode_length: int = field(120, doc="policy steps per episode", low=1)
     ctrl_dt: float = field(1.0 / 60.0, doc="control period (s)", low=1e-4)
@@ -449,10 +456,16 @@ class ArticulatedSkillEnv(Env):
         if self.handle_set is not None:
             self._init_multi(grasps)
             return
-        if cfg.grasp_check:
+        self.grasp_keep: np.ndarray | None = None  # candidate indices kept (`grasp_keep`)
+        if cfg.grasp_keep:
+            keep = grasp_keep_mask(cfg.grasp_keep, len(grasps))
+            print(f"[envs_mjx] {type(self).__name__}: {int(keep.sum())} of {keep.size} "
+                  f"pre-grasps of {self.handle.name!r} from grasp_keep (no check)", flush=True)
+            grasps, self.grasp_keep = grasps.take(keep), np.flatnonzero(keep)
+        elif cfg.grasp_check:
             keep = self._cached_grasp_check(np.asarray(grasps.pos), np.asarray(grasps.rot))
             print(grasp_check_line(type(self).__name__, repr(self.handle.name), keep), flush=True)
-            grasps = grasps.take(keep)
+            grasps, self.grasp_keep = grasps.take(keep), np.flatnonzero(keep)
             if len(grasps) == 0:
                 raise ValueError(
                     f"handle_family: no pre-grasp of {self.handle.name!r} survived the "

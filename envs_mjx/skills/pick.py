@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.assets._grasps import grasp_check_line
+from envs_mjx.assets._grasps import grasp_check_line, grasp_keep_mask
 from envs_mjx.core.backend import WARP_GRAPH_MODES, put_model
 from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy
 from envs_mjx.core.config import ConfigError, field, validate
@@ -109,6 +109,10 @@ class PickConfig:
     num_grasps: int = field(64, doc="pre-grasp poses kept for the grasp-keypoint reward", low=1)
     grasp_candidates: int = field(256, doc="antipodal grasp candidates sampled on the host", low=1)
     grasp_check: bool = field(True, doc="keep only candidates whose scripted close+lift succeeds in simulation")
+    grasp_keep: tuple[int, ...] = field(
+        (), doc="candidate indices to keep instead of running the check (one object/handle): a trained run's set "
+        "(`genjax train` records it; exports carry it), so a rebuild on another backend sees "
+        "the trained pre-grasps")
     # Measured (CPU, default box): the 154 pre-grasps passing 2 trials (one grasp rotation,
     # whose IK misses at some object yaws) lifted the object in 79% of 12 fresh perturbed
     # trials, 44% of them in >= 90%; 6 trials with the half-turn twin (see
@@ -271,11 +275,18 @@ class PickEnv(Env):
         if self.objects is not None:
             self._init_multi(multi, grasps)
             return
-        if cfg.grasp_check:
+        self.grasp_keep: np.ndarray | None = None  # candidate indices kept (`grasp_keep`)
+        if cfg.grasp_keep:
+            keep = grasp_keep_mask(cfg.grasp_keep, len(grasps))
+            print(f"[envs_mjx] {type(self).__name__}: {int(keep.sum())} of {keep.size} "
+                  f"pre-grasps of {getattr(asset, 'name', asset)!r} from grasp_keep (no check)",
+                  flush=True)  # fmt: skip
+            grasps, self.grasp_keep = grasps.take(keep), np.flatnonzero(keep)
+        elif cfg.grasp_check:
             keep = self._cached_grasp_check(np.asarray(grasps.pos), np.asarray(grasps.rot))
             print(grasp_check_line(type(self).__name__, repr(getattr(asset, "name", asset)), keep),
                   flush=True)
-            grasps = grasps.take(keep)
+            grasps, self.grasp_keep = grasps.take(keep), np.flatnonzero(keep)
             if len(grasps) == 0:
                 raise ValueError(f"object_family: no pre-grasp of {getattr(asset, 'name', asset)!r} "
                                  "survived the scripted grasp check (try another object_seed)")

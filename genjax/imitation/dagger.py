@@ -575,7 +575,10 @@ def load_teacher(path: str) -> tuple[str, dict, TeacherFn]:
 
         with open(cfg_path) as f:
             record = json.load(f)
+        from genjax.cli import env_record_with_grasps, with_run_grasps
+
         env_cfg = from_dict(type(envs_mjx.default_config(record["skill"])), record["env"])
+        env_cfg = with_run_grasps(path, env_cfg)  # the pre-grasps the teacher trained on
         env = envs_mjx.make(record["skill"], config=env_cfg)
         res = restore_policy(
             os.path.join(os.path.abspath(path), "checkpoints"),
@@ -585,7 +588,7 @@ def load_teacher(path: str) -> tuple[str, dict, TeacherFn]:
         policy = res.make_policy(res.params, True)
         return (
             record["skill"],
-            record["env"],
+            env_record_with_grasps(record["env"], env),
             lambda obs: policy(obs, jnp.zeros((2,), jnp.uint32))[0],
         )
     raise ConfigError(

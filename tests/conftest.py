@@ -11,6 +11,12 @@ import tempfile
 import pytest
 
 os.environ.setdefault("GENJAX_QUIET_SOURCE", "1")
+# The suite's programs run a few worlds for a few steps: its time is XLA's CPU compiles. LLVM
+# at -O0 compiles the MJX pick step ~27 % faster (69.8 vs 95.5 s here) and runs it 1.5x
+# slower (23.6 vs 15.7 ms); results agree to float rounding. Set before JAX starts.
+os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+).strip()
 os.environ.setdefault("GENJAX_CACHE", os.path.join(tempfile.gettempdir(), "genjax_test_cache"))
 
 import jax  # noqa: E402

@@ -133,7 +133,7 @@ class ArticulatedSkillConfig:
         doc="candidate indices to keep instead of running the check (one object/handle): a trained run's set "
         "(`genjax train` records it; exports carry it), so a rebuild on another backend sees "
         "the trained pre-grasps (the check on a CPU kept 1137 of 2500 where a GPU kept 1143, "
-        "and num_grasps spreads over the kept list: most of the 128 then differ)",
+        "and num_grasps spreads over the kept list: many of the 128 then differ)",
     )
     episode_length: int = field(120, doc="policy steps per episode", low=1)
     ctrl_dt: float = field(1.0 / 60.0, doc="control period (s)", low=1e-4)

@@ -239,6 +239,13 @@ def test_grasp_keep_takes_the_named_candidates_without_a_check(capsys):
     for bad in ((0, 32), (3, 3)):
         with pytest.raises(ConfigError, match=r"^grasp_keep: expected distinct"):
             envs_mjx.make("grasp_handle", grasp_keep=bad, **_SMALL)
+    with pytest.raises(ConfigError, match=r"^grasp_keep: one handle only"):  # not ignored
+        envs_mjx.make("grasp_handle", grasp_keep=(0,), num_handles=2, **_SMALL)
+    from envs_mjx.core.config import apply_overrides
+
+    for skill in ("pick", "place"):  # their multi-object batches likewise
+        with pytest.raises(ConfigError, match=r"^grasp_keep: one object only"):
+            apply_overrides(envs_mjx.default_config(skill), {"grasp_keep": (0,), "num_objects": 4})
 
 
 @pytest.fixture(scope="module")

@@ -285,6 +285,23 @@ def grasp_keep_mask(indices, n: int) -> np.ndarray:
     return mask
 
 
+def kept_grasps(owner: str, subject: str, grasps, keep_indices, check):
+    """(grasps, kept candidate indices [K] or None) of a one-object/handle env: the
+    candidates named by `keep_indices` (its `grasp_keep`, no check), else those `check`
+    (pos [N, 3], rot [N, 3, 3] -> bool [N]) passes, else all of them (None: nothing
+    checked); the env's log line either way."""
+    if keep_indices:
+        keep = grasp_keep_mask(keep_indices, len(grasps))
+        print(f"[envs_mjx] {owner}: {int(keep.sum())} of {keep.size} pre-grasps of {subject} "
+              "from grasp_keep (no check)", flush=True)  # fmt: skip
+    elif check is not None:
+        keep = check(np.asarray(grasps.pos), np.asarray(grasps.rot))
+        print(grasp_check_line(owner, subject, keep), flush=True)
+    else:
+        return grasps, None
+    return grasps.take(keep), np.flatnonzero(keep)
+
+
 def grasp_check_line(owner: str, subject: str, ok: np.ndarray, groups: list | None = None) -> str:
     """The log line an env prints after its scripted grasp check: how many of the candidate
     pre-grasps of `subject` passed (`ok`: bool [N]) and, for a multi-object/handle batch

@@ -34,7 +34,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.assets._grasps import grasp_check_line, grasp_keep_mask
+from envs_mjx.assets._grasps import grasp_check_line, kept_grasps
 from envs_mjx.assets._parallel import seeded_thread_map
 from envs_mjx.assets.articulated import (
     ArticulatedConfig,
@@ -195,6 +195,8 @@ class ArticulatedSkillConfig:
             raise ConfigError(
                 f"handle_families: unknown {bad}, choose from {list(HANDLE_FAMILIES)}"
             )
+        if self.grasp_keep and self.num_handles:
+            raise ConfigError("grasp_keep: one handle only (num_handles > 0 checks its own)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -456,16 +458,12 @@ class ArticulatedSkillEnv(Env):
         if self.handle_set is not None:
             self._init_multi(grasps)
             return
-        self.grasp_keep: np.ndarray | None = None  # candidate indices kept (`grasp_keep`)
-        if cfg.grasp_keep:
-            keep = grasp_keep_mask(cfg.grasp_keep, len(grasps))
-            print(f"[envs_mjx] {type(self).__name__}: {int(keep.sum())} of {keep.size} "
-                  f"pre-grasps of {self.handle.name!r} from grasp_keep (no check)", flush=True)
-            grasps, self.grasp_keep = grasps.take(keep), np.flatnonzero(keep)
-        elif cfg.grasp_check:
-            keep = self._cached_grasp_check(np.asarray(grasps.pos), np.asarray(grasps.rot))
-            print(grasp_check_line(type(self).__name__, repr(self.handle.name), keep), flush=True)
-            grasps, self.grasp_keep = grasps.take(keep), np.flatnonzero(keep)
+        # candidate indices kept (`grasp_keep`; None: no check ran)
+        grasps, self.grasp_keep = kept_grasps(
+            type(self).__name__, repr(self.handle.name), grasps, cfg.grasp_keep,
+            self._cached_grasp_check if cfg.grasp_check else None,
+        )  # fmt: skip
+        if self.grasp_keep is not None:
             if len(grasps) == 0:
                 raise ValueError(
                     f"handle_family: no pre-grasp of {self.handle.name!r} survived the "

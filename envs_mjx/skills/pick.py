@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.assets._grasps import grasp_check_line, grasp_keep_mask
+from envs_mjx.assets._grasps import grasp_check_line, kept_grasps
 from envs_mjx.core.backend import WARP_GRAPH_MODES, put_model
 from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy
 from envs_mjx.core.config import ConfigError, field, validate
@@ -174,6 +174,8 @@ class PickConfig:
                 raise ConfigError(f"{name}: expected 6 values, got {getattr(self, name)!r}")
         if len(self.reward_scales) != 5:
             raise ConfigError(f"reward_scales: expected 5 values, got {self.reward_scales!r}")
+        if self.grasp_keep and self.num_objects:
+            raise ConfigError("grasp_keep: one object only (num_objects > 0 checks its own)")
 
 
 def multi_scale(temp: float, d: jax.Array) -> jax.Array:
@@ -275,18 +277,11 @@ class PickEnv(Env):
         if self.objects is not None:
             self._init_multi(multi, grasps)
             return
-        self.grasp_keep: np.ndarray | None = None  # candidate indices kept (`grasp_keep`)
-        if cfg.grasp_keep:
-            keep = grasp_keep_mask(cfg.grasp_keep, len(grasps))
-            print(f"[envs_mjx] {type(self).__name__}: {int(keep.sum())} of {keep.size} "
-                  f"pre-grasps of {getattr(asset, 'name', asset)!r} from grasp_keep (no check)",
-                  flush=True)  # fmt: skip
-            grasps, self.grasp_keep = grasps.take(keep), np.flatnonzero(keep)
-        elif cfg.grasp_check:
-            keep = self._cached_grasp_check(np.asarray(grasps.pos), np.asarray(grasps.rot))
-            print(grasp_check_line(type(self).__name__, repr(getattr(asset, "name", asset)), keep),
-                  flush=True)
-            grasps, self.grasp_keep = grasps.take(keep), np.flatnonzero(keep)
+        # candidate indices kept (`grasp_keep`; None: no check ran)
+        grasps, self.grasp_keep = kept_grasps(
+            type(self).__name__, repr(getattr(asset, "name", asset)), grasps, cfg.grasp_keep,
+            self._cached_grasp_check if cfg.grasp_check else None)
+        if self.grasp_keep is not None:
             if len(grasps) == 0:
                 raise ValueError(f"object_family: no pre-grasp of {getattr(asset, 'name', asset)!r} "
                                  "survived the scripted grasp check (try another object_seed)")

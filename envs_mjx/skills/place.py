@@ -122,6 +122,8 @@ class PlaceConfig(PickConfig):
                 raise ConfigError(f"{name}: expected 6 values, got {getattr(self, name)!r}")
         if len(self.reward_scales) != 2:
             raise ConfigError(f"reward_scales: expected 2 values, got {self.reward_scales!r}")
+        if self.grasp_keep and self.num_objects:
+            raise ConfigError("grasp_keep: one object only (num_objects > 0 checks its own)")
 
 
 def _reward_rest_keypoint(kp_obj, kp_rest) -> jax.Array:

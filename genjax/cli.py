@@ -22,6 +22,7 @@ import time
 from typing import Any
 
 from genjax import atomic
+from genjax.runs import env_record_with_grasps, record_run_grasps, with_run_grasps
 
 
 def _split_field_flags(
@@ -323,17 +324,12 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
         f"updates={ppo_cfg.updates_total()} backend={jax.default_backend()} out={args.out}",
         flush=True,
     )
-    # The pre-grasps this run keeps (`GRASP_KEEP`): a resumed run, an export and a teacher
+    # The pre-grasps this run keeps (`genjax.runs`): a resumed run, an export and a teacher
     # rebuilt elsewhere use the same ones (another backend's grasp check keeps a few others)
     if args.resume:
         env_cfg = with_run_grasps(args.out, env_cfg)
     env = envs_mjx.make(args.skill, config=env_cfg)
-    keep_path = os.path.join(args.out, GRASP_KEEP)
-    if getattr(env, "grasp_keep", None) is not None and not (
-        args.resume and os.path.exists(keep_path)
-    ):
-        atomic.write_json(keep_path, {"grasp_keep": [int(i) for i in env.grasp_keep],
-                                      "backend": jax.default_backend()})  # fmt: skip
+    record_run_grasps(args.out, env, args.resume, jax.default_backend())
     total = (
         ppo_cfg.updates_total() * ppo_cfg.num_envs * ppo_cfg.unroll_length * ppo_cfg.action_repeat
     )
@@ -394,32 +390,6 @@ def _train(args, env_over: dict, ppo_over: dict) -> int:
     if not args.no_export:
         _export(args.out, os.path.join(args.out, "export"), result=result, env=env)
     return 0
-
-
-#: A `genjax train` run's kept pre-grasp candidates (`grasp_keep` of pick/place/grasp_handle/
-#: open/close), written when its env is first built.
-GRASP_KEEP = "grasp_keep.json"
-
-
-def with_run_grasps(run_dir: str, env_cfg):
-    """`env_cfg` with `grasp_keep` = the run's recorded set (`GRASP_KEEP`) when it has one
-    and `env_cfg` names none."""
-    import dataclasses
-
-    path = os.path.join(run_dir, GRASP_KEEP)
-    if not hasattr(env_cfg, "grasp_keep") or env_cfg.grasp_keep or not os.path.exists(path):
-        return env_cfg
-    with open(path) as f:
-        return dataclasses.replace(env_cfg, grasp_keep=tuple(json.load(f)["grasp_keep"]))
-
-
-def env_record_with_grasps(env_record: dict, env) -> dict:
-    """A run's env config record plus `grasp_keep` = the candidates `env` kept (when its
-    config has the field and it ran a check or was given a set)."""
-    keep = getattr(env, "grasp_keep", None)
-    if keep is None or "grasp_keep" not in env_record:
-        return dict(env_record)
-    return {**env_record, "grasp_keep": [int(i) for i in keep]}
 
 
 def _export(run_dir: str, out: str, result=None, env=None, best: bool = False) -> str:

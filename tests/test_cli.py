@@ -66,23 +66,31 @@ def test_resume_may_change_budgets_not_the_learning_config():
 
 def test_a_runs_grasp_set_rebuilds_its_env_and_travels_with_its_export(tmp_path):
     """A run's recorded pre-grasps (`grasp_keep.json`) rebuild its env on resume / export /
-    as a teacher, unless the config names its own; an export's env record carries them."""
+    as a teacher, unless the config names its own; an export's env record carries them;
+    a fresh run writes the record, a resumed one keeps the first."""
     import dataclasses
     import types
 
     import envs_mjx
+    from genjax import runs
 
     cfg = envs_mjx.default_config("grasp_handle")
-    assert cli.with_run_grasps(str(tmp_path), cfg) is cfg  # no record: unchanged
-    (tmp_path / cli.GRASP_KEEP).write_text(json.dumps({"grasp_keep": [1, 4, 9]}))
-    assert cli.with_run_grasps(str(tmp_path), cfg).grasp_keep == (1, 4, 9)
+    assert runs.with_run_grasps(str(tmp_path), cfg) is cfg  # no record: unchanged
+    runs.record_run_grasps(str(tmp_path), types.SimpleNamespace(grasp_keep=None), False, "cpu")
+    assert not (tmp_path / runs.GRASP_KEEP).exists()  # no check ran: nothing to record
+    runs.record_run_grasps(str(tmp_path), types.SimpleNamespace(grasp_keep=np.array([1, 4, 9])),
+                           False, "gpu")  # fmt: skip
+    assert json.loads((tmp_path / runs.GRASP_KEEP).read_text())["grasp_keep"] == [1, 4, 9]
+    runs.record_run_grasps(str(tmp_path), types.SimpleNamespace(grasp_keep=np.array([2])),
+                           True, "cpu")  # fmt: skip
+    assert runs.with_run_grasps(str(tmp_path), cfg).grasp_keep == (1, 4, 9)  # resumed: kept
     own = dataclasses.replace(cfg, grasp_keep=(2,))
-    assert cli.with_run_grasps(str(tmp_path), own).grasp_keep == (2,)
+    assert runs.with_run_grasps(str(tmp_path), own).grasp_keep == (2,)
     record = {"grasp_keep": [], "num_grasps": 128}
     env = types.SimpleNamespace(grasp_keep=np.array([3, 7]))
-    assert cli.env_record_with_grasps(record, env) == {"grasp_keep": [3, 7], "num_grasps": 128}
+    assert runs.env_record_with_grasps(record, env) == {"grasp_keep": [3, 7], "num_grasps": 128}
     none = types.SimpleNamespace(grasp_keep=None)
-    assert cli.env_record_with_grasps(record, none) == record
+    assert runs.env_record_with_grasps(record, none) == record
 
 
 def test_train_resume_export_round_trip(tmp_path):
@@ -118,6 +126,11 @@ def test_train_resume_export_round_trip(tmp_path):
     obs = np.random.default_rng(0).normal(size=(5, a.config["obs_size"])).astype(np.float32)
     np.testing.assert_allclose(np.asarray(a(obs)), np.asarray(b(obs)), atol=1e-6)
     assert np.asarray(a(obs)).shape == (5, 6)
+    assert (a.config["metadata"]["policy"], a.config["metadata"]["update"]) == ("last", 3.0)
+    # --best: the best evaluation's policy, checkpointed by keep_best (updates 2 and 3 evaluated)
+    assert cli.main(["export", run, "--out", out + "_best", "--best"]) == 0
+    best = load_policy(out + "_best").config["metadata"]
+    assert best["policy"] == "best" and best["update"] in (2.0, 3.0)
 
     # A changed env config cannot silently resume the run.
     assert cli.main(["train", "pick", "--out", run, "--resume", *TINY, "--env.init_radius", "0.2"]) == 2

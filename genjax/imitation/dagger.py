@@ -575,7 +575,7 @@ def load_teacher(path: str) -> tuple[str, dict, TeacherFn]:
 
         with open(cfg_path) as f:
             record = json.load(f)
-        from genjax.cli import env_record_with_grasps, with_run_grasps
+        from genjax.runs import env_record_with_grasps, with_run_grasps
 
         env_cfg = from_dict(type(envs_mjx.default_config(record["skill"])), record["env"])
         env_cfg = with_run_grasps(path, env_cfg)  # the pre-grasps the teacher trained on

@@ -226,6 +226,9 @@ def main() -> None:
         "reach_grasps": env.config.reach_grasps,
         "worlds": a.worlds,
         "grasps_kept": len(env.grasps),
+        # the kept candidate indices (this backend's grasp check, or the export's grasp_keep):
+        # two backends' runs on the same starts compare their pre-grasp sets by these
+        "grasp_keep": None if env.grasp_keep is None else [int(i) for i in env.grasp_keep],
         "success_rate": float(np.asarray(succ)[-1].mean()),
         "keypoint_distance_m": {
             "start": float(dist[0].mean()),
@@ -246,9 +249,10 @@ def main() -> None:
     }
     print(json.dumps({k: v for k, v in res.items() if k != "per_world"}))
     if a.json:
+        from genjax.atomic import write_json
+
         os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=1)
+        write_json(a.json, res)
 
 
 def far_vs_near(feats: dict, final_dist: np.ndarray, far: float = 0.05) -> dict:

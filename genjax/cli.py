@@ -209,11 +209,15 @@ def check_resume(record: dict, old: dict, out: str) -> None:
     other than `RESUME_MAY_DIFFER`."""
     from envs_mjx.core.config import ConfigError
 
+    def as_json(v):  # a tuple field reads back from config.json as a list
+        return json.loads(json.dumps(v))
+
     for part in ("env", "ppo"):
         for k, v in record[part].items():
             if k in RESUME_MAY_DIFFER:
                 continue
-            if json.loads(json.dumps(v)) != old.get(part, {}).get(k, v):
+            # a field the old run predates (absent from its config.json) holds its default
+            if as_json(v) != as_json(old.get(part, {}).get(k, v)):
                 raise ConfigError(f"{k}: differs from the run being resumed in {out}")
 
 

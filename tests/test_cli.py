@@ -62,6 +62,14 @@ def test_resume_may_change_budgets_not_the_learning_config():
     lr = {"env": {"init_radius": 0.08}, "ppo": {**old["ppo"], "learning_rate": 1e-3}}
     with pytest.raises(ConfigError, match="learning_rate: differs from the run being resumed"):
         cli.check_resume(lr, old, "run")
+    # a tuple field added after the old run (absent from its config.json) at its default ()
+    # resumes (this refused a grasp_handle run of 2026-12-24 on `grasp_keep`), a set one not
+    newer = {**budgets, "env": {**budgets["env"], "grasp_keep": ()}}
+    cli.check_resume(newer, old, "run")
+    with pytest.raises(ConfigError, match="grasp_keep: differs"):
+        cli.check_resume(newer, {**old, "env": {**old["env"], "grasp_keep": [3, 4]}}, "run")
+    cli.check_resume({**newer, "env": {**newer["env"], "grasp_keep": (3, 4)}},
+                     {**old, "env": {**old["env"], "grasp_keep": [3, 4]}}, "run")
 
 
 def test_a_runs_grasp_set_rebuilds_its_env_and_travels_with_its_export(tmp_path):

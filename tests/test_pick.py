@@ -284,3 +284,58 @@ def test_warp_grasp_check_agrees_with_mjx_jax(pick_env, tmp_path, monkeypatch):
     assert 3 <= ok_jax.sum() <= 6, ok_jax  # the case discriminates: some lift, some do not
     assert (ok_warp == ok_jax).sum() >= 6, (ok_warp, ok_jax)
     assert env._data_kwargs["naconmax"] == 8  # the training buffer is restored
+
+
+def test_grasp_target_obs_golden():
+    # The pre-grasp in the TCP frame: at the TCP itself it is (0, 0, 0 | closing y | approach z);
+    # a target 2 cm along the TCP's own x axis, turned a quarter about z, reads (0.02, 0, 0 |
+    # -x | z) whatever the TCP's world orientation.
+    from envs_mjx.robots.panda.kinematics import axis_angle_to_mat
+    from envs_mjx.skills.pick import _nearest_pick_grasp, grasp_target_obs
+
+    p = jnp.array([0.4, -0.1, 0.3])
+    r = axis_angle_to_mat(jnp.array([0.3, -1.1, 2.0]))
+    np.testing.assert_allclose(grasp_target_obs(p, r, p, r), [0, 0, 0, 0, 1, 0, 0, 0, 1], atol=1e-6)
+    quarter = axis_angle_to_mat(jnp.array([0.0, 0.0, np.pi / 2]))
+    got = grasp_target_obs(p, r, p + 0.02 * r[:, 0], r @ quarter)
+    np.testing.assert_allclose(got, [0.02, 0, 0, -1, 0, 0, 0, 0, 1], atol=1e-6)
+    # the nearest by the reward's key-points, and its distance is the reward term
+    gp = jnp.stack([p + jnp.array([0.0, 0.0, 0.1]), p + 0.01 * r[:, 0], p - 0.05])
+    gr = jnp.stack([r, r, r])
+    d, tp, trot = _nearest_pick_grasp(p, r, gp, gr)
+    np.testing.assert_allclose(tp, gp[1], atol=1e-7)
+    np.testing.assert_allclose(d, 0.01, atol=1e-6)
+    np.testing.assert_allclose(_reward_grasp_keypoint(p, r, gp, gr), d)
+
+
+def test_place_refuses_the_pick_observation_inputs():
+    from envs_mjx.core.config import ConfigError
+
+    for name in ("obs_grasp_target", "obs_arm_joints"):
+        with pytest.raises(ConfigError, match=f"^{name}: "):
+            envs_mjx.make("place", **{name: True})
+
+
+@pytest.mark.slow
+def test_pick_optional_observations():
+    # obs_grasp_target appends the reward's nearest pre-grasp in the TCP frame (9) and
+    # obs_arm_joints the arm joints scaled over their limits (7): the target's key-point
+    # distance from the TCP is the grasp_keypoint term the same observation reports.
+    from envs_mjx.skills.pick import _GRIPPER_KEYPOINTS
+
+    env = envs_mjx.make("pick", grasp_check=False, num_clutter=2, num_obstacles=1,
+                        obstacle_prob=1.0, grasp_candidates=128, obs_grasp_target=True,
+                        obs_arm_joints=True)
+    assert env.observation_size == 3 + 4 + 6 + 3 + 4 + 48 + 2 + 2 + 4 + 5 + 5 + 1 + 9 + 7
+    benv = envs_mjx.wrap_for_training(env)
+    s = jax.jit(benv.step)(jax.jit(benv.reset)(jax.random.split(jax.random.PRNGKey(0), B)),
+                           jnp.zeros((B, 6)))
+    obs = np.asarray(s.obs)
+    t, y, z, q = obs[:, -16:-13], obs[:, -13:-10], obs[:, -10:-7], obs[:, -7:]
+    r = np.stack([np.cross(y, z), y, z], axis=-1)
+    kp = np.asarray(_GRIPPER_KEYPOINTS)
+    d = np.linalg.norm(t[:, None] + kp @ r.transpose(0, 2, 1) - kp[None], axis=-1).mean(-1)
+    np.testing.assert_allclose(d, np.asarray(s.metrics["reward/grasp_keypoint"]), atol=2e-5)
+    lo, hi = np.asarray(env.kin.lower), np.asarray(env.kin.upper)
+    qa = np.asarray(s.data.qpos[:, env.kin.qpos_adr])
+    np.testing.assert_allclose(q, 2 * (qa - lo) / (hi - lo) - 1, atol=1e-5)

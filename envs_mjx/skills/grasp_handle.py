@@ -67,7 +67,9 @@ from envs_mjx.skills.pick import (
     _home_q,
     _look_at,
     _pad_grasps,
+    arm_joints_obs,
     first_reached,
+    grasp_target_obs,
     init_ik_tolerance_field,
     init_ik_tries_field,
     multi_scale,
@@ -950,10 +952,9 @@ class GraspHandleEnv(ArticulatedSkillEnv):
         if cfg.obs_grasp_target:
             p, r = tcp[0], tcp[1]
             _, tp, trot = self._nearest(data, info, p, r) if nearest is None else nearest
-            parts += [r.T @ (tp - p), (r.T @ trot)[:, 1:].T]
+            parts.append(grasp_target_obs(p, r, tp, trot))
         if cfg.obs_arm_joints:
-            lo, hi = jnp.asarray(self.kin.lower), jnp.asarray(self.kin.upper)
-            parts.append(2.0 * (data.qpos[self.kin.qpos_adr] - lo) / (hi - lo) - 1.0)
+            parts.append(arm_joints_obs(data.qpos[self.kin.qpos_adr], self.kin.lower, self.kin.upper))
         return jnp.concatenate([jnp.ravel(x) for x in parts]).astype(jnp.float32)
 
     def policy_step(self, state: State, action: jax.Array) -> State:

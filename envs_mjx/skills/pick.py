@@ -14,7 +14,9 @@ Observation (float32 [obs_dim], world = robot-base frame), in order: TCP pos (3)
 (4), TCP linear+angular velocity (6), object pos (3), object quat (4), 16 object key-points
 (48), initial object xy (2), finger joint positions (2), clutter xy relative to the object
 (2 per clutter), obstacle centre xyz + yaw (cos, sin) relative to the object (5 per obstacle,
-zero when absent), raw reward terms (5), last-step flag (1).
+zero when absent), raw reward terms (5), last-step flag (1); then, when on, the reward's
+nearest pre-grasp in the TCP frame (`obs_grasp_target`: position 3, closing and approach axes
+6) and the arm's joints scaled to [-1, 1] over their limits (`obs_arm_joints`: 7).
 """
 
 from __future__ import annotations
@@ -158,6 +160,10 @@ class PickConfig:
     reward_scales: tuple[float, ...] = field((1.0, 1.0, 1.0, 5.0, 0.01),
                                              doc="scales of (grasp*object*finger product, -, -, dir_change, contact_force)")
     success_bonus: float = field(20.0, doc="reward added on success", low=0.0)
+    obs_grasp_target: bool = field(
+        False, doc="append the reward's nearest pre-grasp to the observation: its position (m), closing and "
+        "approach axes in the TCP frame (a privileged teacher input, as grasp_handle's)")
+    obs_arm_joints: bool = field(False, doc="append the arm's 7 joint positions, scaled to [-1, 1] over their limits")
     domain_randomization: bool = field(False, doc="per-world object friction U(0.6,1.2), object mass x U(0.8,1.2), finger-pad friction PAD_FRICTION x U(0.8,1.2)")
     naconmax: int = field(0, doc="warp only: contact buffer over all worlds (0 = 48 per world x 8192)", low=0)
     njmax: int = field(0, doc="warp only: constraint rows per world (0 = auto)", low=0)
@@ -183,13 +189,32 @@ def multi_scale(temp: float, d: jax.Array) -> jax.Array:
     return jnp.mean(jnp.exp(temp * d * jnp.array([1.0, 10.0, 100.0, 1000.0])))
 
 
-def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w) -> jax.Array:
-    """Mean key-point distance (m) from the gripper to the nearest pre-grasp pose."""
+def _nearest_pick_grasp(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w):
+    """(mean key-point distance (m), world pos [3], rot [3, 3]) of the pre-grasp pose nearest
+    the gripper by the reward's key-points."""
     kp = jnp.asarray(_GRIPPER_KEYPOINTS)
     ee = tcp_pos + kp @ tcp_rot.T  # [4, 3]
     gk = grasp_pos_w[:, None, :] + jnp.einsum("gij,kj->gki", grasp_rot_w, kp)  # [G, 4, 3]
     d = jnp.mean(jnp.linalg.norm(gk - ee[None], axis=-1), axis=-1)
-    return jnp.min(d)
+    i = jnp.argmin(d)
+    return d[i], grasp_pos_w[i], grasp_rot_w[i]
+
+
+def _reward_grasp_keypoint(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w) -> jax.Array:
+    """Mean key-point distance (m) from the gripper to the nearest pre-grasp pose."""
+    return _nearest_pick_grasp(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w)[0]
+
+
+def grasp_target_obs(tcp_pos, tcp_rot, grasp_pos_w, grasp_rot_w) -> jax.Array:
+    """[9]: a pre-grasp pose in the TCP frame: its position (m), then its closing (y) and
+    approach (z) axes (the `obs_grasp_target` input of pick and grasp_handle)."""
+    return jnp.concatenate([tcp_rot.T @ (grasp_pos_w - tcp_pos), (tcp_rot.T @ grasp_rot_w)[:, 1:].T.ravel()])
+
+
+def arm_joints_obs(q, lower, upper) -> jax.Array:
+    """[7]: arm joint positions scaled to [-1, 1] over their limits (`obs_arm_joints`)."""
+    lo, hi = jnp.asarray(lower), jnp.asarray(upper)
+    return 2.0 * (q - lo) / (hi - lo) - 1.0
 
 
 def _yaw_quat(yaw: jax.Array) -> jax.Array:
@@ -665,6 +690,12 @@ class PickEnv(Env):
         if self.config.num_obstacles:
             parts.append(info["obstacles"].reshape(-1))
         parts += [jnp.stack([terms[k] for k in REWARD_TERMS]), jnp.reshape(last, (1,))]
+        if self.config.obs_grasp_target:
+            gp, gr = self._grasps_world(obj_pos, obj_quat, self._object_id(data))
+            _, tp, trot = _nearest_pick_grasp(p, r, gp, gr)
+            parts.append(grasp_target_obs(p, r, tp, trot))
+        if self.config.obs_arm_joints:
+            parts.append(arm_joints_obs(data.qpos[self.kin.qpos_adr], self.kin.lower, self.kin.upper))
         return jnp.concatenate([jnp.ravel(x) for x in parts]).astype(jnp.float32)
 
     def policy_step(self, state: State, action: jax.Array) -> State:

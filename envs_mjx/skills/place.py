@@ -113,6 +113,9 @@ class PlaceConfig(PickConfig):
     )
 
     def __post_init__(self):
+        for name in ("obs_grasp_target", "obs_arm_joints"):  # pick's observation, not place's
+            if getattr(self, name):
+                raise ConfigError(f"{name}: a pick input; place's observation has no such part")
         for name in ("object_x", "object_y", "obstacle_dist", "object_size_range"):
             v = getattr(self, name)
             if len(v) != 2 or v[0] > v[1]:

@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.core.backend import put_model
+from envs_mjx.core.backend import follow_mocap, mocap_parents, put_model
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
 from envs_mjx.registry import register
@@ -110,6 +110,7 @@ class PandaTableTask(Env):
         )
         self.q_home = jnp.asarray(ik_home(self.kin, np.asarray(cfg.tcp_start)), jnp.float32)
         self.mjx_model = put_model(m, cfg.impl)
+        self._mocap_parents = mocap_parents(m)  # the door's base (follow_mocap)
         self._data0 = mjx.make_data(m, impl=cfg.impl)
         self._resolve(m)
 
@@ -171,7 +172,7 @@ class PandaTableTask(Env):
                 self.gains,
             )
             d = mjx.step(
-                self.mjx_model,
+                follow_mocap(self.mjx_model, d, *self._mocap_parents),
                 d.replace(ctrl=jnp.concatenate([tau, jnp.reshape(finger_target, (1,))])),
             )
             return d, None
@@ -201,7 +202,7 @@ class PandaTableTask(Env):
         qpos = qpos.at[self._finger_qadr].set(FINGER_MAX)
         data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel))
         data = self._place(k_obj, data)
-        data = mjx.forward(self.mjx_model, data)
+        data = mjx.forward(follow_mocap(self.mjx_model, data, *self._mocap_parents), data)
         p, _ = self.kin.fk(data.qpos[self.kin.qpos_adr])
         terms = self._terms(data, p)
         metrics = {

@@ -320,3 +320,43 @@ def test_warp_models_get_counted_streams_unless_switched_off(monkeypatch):
     monkeypatch.setattr(warp_streams, "_counts", None)
     monkeypatch.setenv("GENJAX_WARP_STREAM_REFCOUNT", "0")
     assert not warp_streams.ensure() and not warp_streams.active()
+
+
+def test_follow_mocap_places_a_mocap_bodys_children_as_c_mujoco_does():
+    # MJX impl="jax" lays out the body tree from body_pos/body_quat and only then sets the
+    # mocap bodies' own poses: a door hinged on a mocap root stayed where the model put it
+    # (every grasp_handle handle at 0.4 m while its root moved). follow_mocap places the
+    # root first, so the children match C MuJoCo's mj_kinematics.
+    import mujoco
+    from mujoco import mjx
+
+    from envs_mjx.core.backend import follow_mocap, mocap_parents
+
+    xml = """<mujoco><worldbody>
+      <body name="plain" mocap="true" pos="0 1 0"><geom size=".01"/></body>
+      <body name="root" mocap="true" pos="0.5 0 0.4">
+        <body name="panel" pos="0 0.1 0"><joint type="hinge" axis="0 0 1"/>
+          <geom type="box" size=".01 .1 .1"/>
+          <body name="handle" pos="-0.03 0.15 0"><geom size=".01"/></body></body></body>
+    </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    bodies, mids = mocap_parents(m)
+    assert bodies == (m.body("root").id,) and mids == (int(m.body_mocapid[m.body("root").id]),)
+    d = mujoco.MjData(m)
+    d.qpos[:] = 0.7
+    d.mocap_pos[mids[0]] = [0.6, -0.2, 0.3]
+    d.mocap_quat[mids[0]] = [np.cos(0.4), 0.0, 0.0, np.sin(0.4)]
+    mujoco.mj_kinematics(m, d)
+    mx = mjx.put_model(m, impl="jax")
+    dx = mjx.make_data(m, impl="jax").replace(
+        qpos=jnp.asarray(d.qpos), mocap_pos=jnp.asarray(d.mocap_pos),
+        mocap_quat=jnp.asarray(d.mocap_quat))  # fmt: skip
+    kin = jax.jit(mjx.kinematics)
+    got = kin(follow_mocap(mx, dx, bodies, mids), dx)
+    np.testing.assert_allclose(got.xpos, d.xpos, atol=1e-6)
+    np.testing.assert_allclose(got.geom_xpos, d.geom_xpos, atol=1e-6)
+    h = m.body("handle").id
+    # without it MJX-jax leaves the handle behind (if MJX ever places them itself, this
+    # assertion fails and follow_mocap is redundant)
+    assert np.linalg.norm(np.asarray(kin(mx, dx).xpos[h]) - d.xpos[h]) > 0.1
+    assert follow_mocap(mx, dx, (), ()) is mx

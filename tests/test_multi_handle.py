@@ -183,7 +183,14 @@ def test_single_handle_path_unchanged():
     assert env.handle_set is None and env.mj_model.nuserdata == 0
     assert len(env.ids.handle_geoms) == len(env.handle.parts)
     assert env._keypoints.shape == (16, 3) and env._grasp_pos.shape == (8, 3)
-    assert env._world_model(None) is env.mjx_model
+    # no slot rows swapped in: the world's model is the env's own, only its mocap root placed
+    # at the data's pose (follow_mocap, MJX-jax)
+    d = env._make_data()
+    d = d.replace(mocap_pos=d.mocap_pos.at[env.ids.mocap].set(jnp.array([0.6, 0.1, 0.3])))
+    m = env._world_model(d)
+    assert m.geom_size is env.mjx_model.geom_size and m.geom_rbound is env.mjx_model.geom_rbound
+    root = env.mj_model.body_mocapid.tolist().index(env.ids.mocap)
+    np.testing.assert_allclose(m.body_pos[root], [0.6, 0.1, 0.3])
 
 
 def test_open_multi_handle_start_tables():

@@ -81,6 +81,19 @@ def test_door_handle_geometry_is_graspable_from_above():
     assert env.HANDLE_Z + 0.015 < panel_top < env.HANDLE_Z + 0.037, panel_top
 
 
+def test_door_follows_its_randomised_base():
+    """The door hangs on a mocap base placed per episode (`object_noise`): on MJX-jax the
+    panel and its bar must move with it (`follow_mocap`; before, they stayed at BASE while
+    the reported handle point moved up to 3 cm away)."""
+    env = envs_mjx.make("raps_door")
+    assert env.config.object_noise > 0
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 4))
+    base = np.asarray(s.data.mocap_pos[:, env._base_mocap])
+    assert np.ptp(base[:, :2], axis=0).min() > 0.005  # the bases differ
+    bar = np.asarray(s.data.geom_xpos[:, env.mj_model.geom("door_handle").id])
+    np.testing.assert_allclose(np.asarray(jax.vmap(env._handle)(s.data)), bar, atol=1e-5)
+
+
 @pytest.mark.slow
 def test_scripted_lift_succeeds(lift_run):
     env, s, out = lift_run

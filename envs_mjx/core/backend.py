@@ -57,3 +57,37 @@ def with_warp_graph_mode(env, warp_graph_mode: str):
     impl = m.opt._impl.replace(graph_mode=_mode(warp_graph_mode))
     out.mjx_model = m.replace(opt=m.opt.replace(_impl=impl))
     return out
+
+
+def mocap_parents(m: mujoco.MjModel) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(body ids, their mocap ids) of the mocap bodies that carry child bodies (a door's
+    root, say): those `follow_mocap` has to place for MJX `impl="jax"`."""
+    import numpy as np
+
+    has_child = np.zeros(m.nbody, bool)
+    has_child[m.body_parentid[1:]] = True
+    bodies = np.flatnonzero((m.body_mocapid >= 0) & has_child)
+    return tuple(int(b) for b in bodies), tuple(int(m.body_mocapid[b]) for b in bodies)
+
+
+def follow_mocap(model: mjx.Model, data: mjx.Data, bodies, mocap_ids) -> mjx.Model:
+    """`model` with each of `bodies` (mocap bodies with children, `mocap_parents`) at `data`'s
+    mocap pose, for MJX `impl="jax"`: its kinematics lays out the body tree from the model's
+    `body_pos`/`body_quat` and only afterwards sets the mocap bodies' own poses, so their
+    children stayed where the model put them (measured: every grasp_handle door's handle at
+    the model's 0.4 m height while its root moved; C MuJoCo and MuJoCo Warp move the
+    children). A mocap body is a child of the world, so its `body_pos`/`body_quat` are world
+    poses. `model` itself on MuJoCo Warp or with no such body."""
+    if not bodies or model.impl.value != "jax":
+        return model
+    import jax.numpy as jnp
+
+    b, i = jnp.asarray(bodies), jnp.asarray(mocap_ids)
+    quat = data.mocap_quat[i]
+    quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
+    return model.tree_replace(
+        {
+            "body_pos": model.body_pos.at[b].set(data.mocap_pos[i]),
+            "body_quat": model.body_quat.at[b].set(quat),
+        }
+    )

@@ -264,7 +264,7 @@ class ArticulateEnv(ArticulatedSkillEnv):
                     cfg.grasp_success_gap,
                     cfg.impl,
                     mujoco.__version__,
-                    2,  # 2: ramped close
+                    3,  # 2: ramped close; 3: the asset follows its mocap root on MJX-jax
                 ],
             )
             + ".npz"

@@ -48,7 +48,7 @@ from envs_mjx.assets.articulated import (
     sample_handle_grasps,
     sample_placement,
 )
-from envs_mjx.core.backend import WARP_GRAPH_MODES, put_model
+from envs_mjx.core.backend import WARP_GRAPH_MODES, follow_mocap, mocap_parents, put_model
 from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
@@ -444,6 +444,7 @@ class ArticulatedSkillEnv(Env):
         )
         m = self.mj_model
         self.ids = articulated_ids(m)
+        self._mocap_parents = mocap_parents(m)  # the asset's root (follow_mocap)
         self.kin = PandaKinematics.from_model(m)
         self.gains = ImpedanceGains(kp=tuple(cfg.kp), kd=tuple(cfg.kd))
         self._finger_qadr = np.array(
@@ -535,13 +536,15 @@ class ArticulatedSkillEnv(Env):
         return None if self.handle_set is None else data.userdata[0].astype(jnp.int32)
 
     def _world_model(self, data):
-        """This world's mjx.Model: its handle's slot rows swapped in (multi-handle)."""
+        """This world's mjx.Model: its handle's slot rows swapped in (multi-handle), the asset
+        root at `data`'s mocap pose (`follow_mocap`: MJX-jax would leave the panel behind)."""
         hid = self._handle_id(data)
-        return (
+        m = (
             self.mjx_model
             if hid is None
             else self._htable.apply(self.mjx_model, hid, self._hlayout)
         )
+        return follow_mocap(m, data, *self._mocap_parents)
 
     @staticmethod
     def _row(x, hid):
@@ -677,7 +680,7 @@ class ArticulatedSkillEnv(Env):
                     cfg.max_geom_pairs,
                     cfg.impl,
                     mujoco.__version__,
-                    2,  # 2: ramped close
+                    3,  # 2: ramped close; 3: the asset follows its mocap root on MJX-jax
                 ],
             )
             + ".npy"

@@ -324,6 +324,12 @@ def test_grasp_handle_reset_aims_at_the_handle(grasp_env):
     # twins): without the retry 359 of 1024 door starts missed their pose at a joint limit
     # (benchmarks/start_reach.py; this test fails on the old reset, IK error 0.39 in world 0).
     assert np.all(err < cfg.init_ik_tolerance), err
+    # The asset follows its per-episode mocap root on this MJX-jax env (follow_mocap): the
+    # handle is mounted at the root's height (before the fix every handle stayed at 0.4 m).
+    root = np.asarray(s.data.mocap_pos[:, grasp_env.ids.mocap])
+    hz = np.asarray(s.data.xpos[:, grasp_env.ids.handle_body, 2])
+    np.testing.assert_allclose(hz, root[:, 2], atol=1e-4)
+    assert np.ptp(hz) > 0.05
     # The reward scores the pre-grasps the arm reaches from its start (reach_grasps): a
     # masked-in one is an IK solution from the start joints within the tolerance, a masked-out
     # one not even with 3x the iterations (so the mask is no IK-budget artefact), and each

@@ -339,3 +339,8 @@ def test_pick_optional_observations():
     lo, hi = np.asarray(env.kin.lower), np.asarray(env.kin.upper)
     qa = np.asarray(s.data.qpos[:, env.kin.qpos_adr])
     np.testing.assert_allclose(q, 2 * (qa - lo) / (hi - lo) - 1, atol=1e-5)
+    # The step hands `_obs` the nearest pre-grasp its reward found; searching again from the
+    # same state gives the same observation.
+    terms = {k: s.metrics[f"reward/{k}"] for k in REWARD_TERMS}
+    again = jax.vmap(lambda d, i, tm: env._obs(d, i, tm, jnp.zeros(())))(s.data, s.info, terms)
+    np.testing.assert_allclose(np.asarray(again), obs, atol=1e-6)

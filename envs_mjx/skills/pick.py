@@ -658,17 +658,19 @@ class PickEnv(Env):
         return gp, gr
 
     def _reward_terms(self, data, info, jac, tcp_pos, tcp_rot):
+        """(reward terms, (world pos [3], rot [3, 3]) of the nearest pre-grasp: the
+        `obs_grasp_target` input, handed to `_obs` so the search runs once a step)."""
         obj_pos, obj_quat = self._object_pose(data.qpos)
         gp, gr = self._grasps_world(obj_pos, obj_quat, self._object_id(data))
-        d_grasp = _reward_grasp_keypoint(tcp_pos, tcp_rot, gp, gr)
+        d_grasp, tp, trot = _nearest_pick_grasp(tcp_pos, tcp_rot, gp, gr)
         moved = jnp.linalg.norm(obj_pos[:2] - info["obj_init_pos"][:2])
         finger = jnp.sum(jnp.abs(data.qpos[self._finger_qadr] - self._finger_open))
         cosang = jnp.clip(jnp.dot(tcp_rot[:, 2], info["prev_tcp_z"]), -1.0, 1.0)
         dir_change = jnp.arccos(cosang - 1e-7 * jnp.sign(cosang))
         wrench = tcp_wrench_from_joint_torque(jac, data.qfrc_constraint[self.kin.dof_adr])
         force = jnp.linalg.norm(wrench[:3])
-        return {"grasp_keypoint": d_grasp, "object_moved": moved, "finger_offset": finger,
-                "dir_change": dir_change, "contact_force": force}
+        return ({"grasp_keypoint": d_grasp, "object_moved": moved, "finger_offset": finger,
+                 "dir_change": dir_change, "contact_force": force}, (tp, trot))
 
     def _reward(self, terms):
         s = self.config.reward_scales
@@ -677,8 +679,9 @@ class PickEnv(Env):
         return (dense - s[3] * terms["dir_change"]
                 - s[4] * (jnp.maximum(terms["contact_force"], 1.0) - 1.0))
 
-    def _obs(self, data, info, terms, last, tcp=None):
-        """`tcp`: this data's `_tcp` result when the caller already has it (saves an FK)."""
+    def _obs(self, data, info, terms, last, tcp=None, nearest=None):
+        """`tcp`: this data's `_tcp` result when the caller already has it (saves an FK);
+        `nearest`: the nearest pre-grasp `_reward_terms` found for it (saves the search)."""
         p, r, _, vel = self._tcp(data) if tcp is None else tcp
         obj_pos, obj_quat = self._object_pose(data.qpos)
         kp_w = obj_pos + self._row(self._keypoints, self._object_id(data)) @ quat_to_mat(obj_quat).T
@@ -691,8 +694,10 @@ class PickEnv(Env):
             parts.append(info["obstacles"].reshape(-1))
         parts += [jnp.stack([terms[k] for k in REWARD_TERMS]), jnp.reshape(last, (1,))]
         if self.config.obs_grasp_target:
-            gp, gr = self._grasps_world(obj_pos, obj_quat, self._object_id(data))
-            _, tp, trot = _nearest_pick_grasp(p, r, gp, gr)
+            if nearest is None:
+                gp, gr = self._grasps_world(obj_pos, obj_quat, self._object_id(data))
+                nearest = _nearest_pick_grasp(p, r, gp, gr)[1:]
+            tp, trot = nearest
             parts.append(grasp_target_obs(p, r, tp, trot))
         if self.config.obs_arm_joints:
             parts.append(arm_joints_obs(data.qpos[self.kin.qpos_adr], self.kin.lower, self.kin.upper))
@@ -706,14 +711,14 @@ class PickEnv(Env):
         data = self._physics(data, tp, tr, self._finger_open)
         tcp = self._tcp(data)
         p, r, jac, _ = tcp
-        terms = self._reward_terms(data, state.info, jac, p, r)
+        terms, nearest = self._reward_terms(data, state.info, jac, p, r)
         reward = self._reward(terms)
         t = state.info["t"] + 1
         last = t >= cfg.episode_length
         info = {**state.info, "t": t, "prev_tcp_z": r[:, 2], "terminal_pending": last}
         metrics = {**{f"reward/{k}": v for k, v in terms.items()},
                    "success": jnp.zeros(()), "lift": jnp.zeros(())}
-        obs = self._obs(data, info, terms, last.astype(jnp.float32), tcp)
+        obs = self._obs(data, info, terms, last.astype(jnp.float32), tcp, nearest)
         # A diverged world (rare deep-penetration blow-ups) ends now and is reset; its numbers
         # are zeroed so they cannot poison batch statistics.
         diverged = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))

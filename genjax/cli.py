@@ -15,6 +15,7 @@ field.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -22,7 +23,7 @@ import time
 from typing import Any
 
 from genjax import atomic
-from genjax.runs import env_record_with_grasps, record_run_grasps, with_run_grasps
+from genjax.runs import env_record_with_grasps, record_run_grasps, with_predated, with_run_grasps
 
 
 def _split_field_flags(
@@ -212,12 +213,16 @@ def check_resume(record: dict, old: dict, out: str) -> None:
     def as_json(v):  # a tuple field reads back from config.json as a list
         return json.loads(json.dumps(v))
 
+    from genjax.runs import PREDATED
+
     for part in ("env", "ppo"):
         for k, v in record[part].items():
             if k in RESUME_MAY_DIFFER:
                 continue
             # a field the old run predates (absent from its config.json) holds its default
-            if as_json(v) != as_json(old.get(part, {}).get(k, v)):
+            # then, or for a `PREDATED` one, its value before it existed
+            was = PREDATED.get(k, v) if part == "env" else v
+            if as_json(v) != as_json(old.get(part, {}).get(k, was)):
                 raise ConfigError(f"{k}: differs from the run being resumed in {out}")
 
 
@@ -407,8 +412,9 @@ def _export(run_dir: str, out: str, result=None, env=None, best: bool = False) -
         from genjax.rl.ppo import PPOConfig
         from genjax.rl.ppo.train import restore_policy
 
-        env_cfg = from_dict(type(envs_mjx.default_config(record["skill"])), record["env"])
-        env_cfg = with_run_grasps(run_dir, env_cfg)
+        cfg_type = type(envs_mjx.default_config(record["skill"]))
+        record["env"] = with_predated(record["env"], {f.name for f in dataclasses.fields(cfg_type)})
+        env_cfg = with_run_grasps(run_dir, from_dict(cfg_type, record["env"]))
         ppo_cfg = from_dict(PPOConfig, record["ppo"])
         env = envs_mjx.make(record["skill"], config=env_cfg)
         result = restore_policy(

@@ -17,6 +17,17 @@ from genjax.atomic import write_json
 
 GRASP_KEEP = "grasp_keep.json"
 
+#: env fields added after some runs and exports were recorded, whose default has changed
+#: since: a record without one ran with this value (pick's and grasp_handle's teacher inputs
+#: were off before they existed)
+PREDATED = {"obs_grasp_target": False, "obs_arm_joints": False}
+
+
+def with_predated(env_record: dict, names) -> dict:
+    """`env_record` (a recorded env config) with each `PREDATED` field among `names` (the
+    skill config's field names) that it lacks set to the value it ran with."""
+    return {**{k: v for k, v in PREDATED.items() if k in names and k not in env_record}, **env_record}
+
 
 def record_run_grasps(run_dir: str, env, resume: bool, backend: str) -> None:
     """Writes `env`'s kept candidates to `run_dir/GRASP_KEEP` (a fresh run; a resumed one

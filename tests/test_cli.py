@@ -70,6 +70,18 @@ def test_resume_may_change_budgets_not_the_learning_config():
         cli.check_resume(newer, {**old, "env": {**old["env"], "grasp_keep": [3, 4]}}, "run")
     cli.check_resume({**newer, "env": {**newer["env"], "grasp_keep": (3, 4)}},
                      {**old, "env": {**old["env"], "grasp_keep": [3, 4]}}, "run")
+    # pick's teacher inputs were off before the fields existed and are on by default now: an
+    # old run resumes only with them switched off
+    inputs = {"obs_grasp_target": True, "obs_arm_joints": True}
+    with pytest.raises(ConfigError, match="obs_grasp_target: differs"):
+        cli.check_resume({**budgets, "env": {**budgets["env"], **inputs}}, old, "run")
+    off = {k: False for k in inputs}
+    cli.check_resume({**budgets, "env": {**budgets["env"], **off}}, old, "run")
+    from genjax.runs import with_predated
+
+    assert with_predated({"init_radius": 0.08}, {"init_radius", "obs_arm_joints"}) == {
+        "init_radius": 0.08, "obs_arm_joints": False}
+    assert with_predated({"obs_arm_joints": True}, {"obs_arm_joints"}) == {"obs_arm_joints": True}
 
 
 def test_a_runs_grasp_set_rebuilds_its_env_and_travels_with_its_export(tmp_path):

@@ -125,7 +125,7 @@ def test_pick_multi_object_wiring_traces():
     assert env.objects is not None and len(env.objects) == 4
     assert env._grasp_pos.shape == (4, env.config.num_grasps, 3)
     s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    assert s.obs.shape == (3 + 4 + 6 + 3 + 4 + 48 + 2 + 2 + 5 + 1,)
+    assert s.obs.shape == (3 + 4 + 6 + 3 + 4 + 48 + 2 + 2 + 5 + 1 + 9 + 7,)  # + target, joints
     s1 = jax.eval_shape(env.step, s, jax.ShapeDtypeStruct((6,), jnp.float32))
     assert s1.obs.shape == s.obs.shape and s1.data.userdata.shape == (1,)
 

@@ -28,7 +28,8 @@ def test_shapes_match_observation_size(pick_env, rollout):
     s0, s1, _, _ = rollout
     n = pick_env.observation_size
     # 3+4+6+3+4+48+2+2 + 2 clutter*2 + 1 obstacle*5 + 5 reward terms + 1 last-step flag
-    assert n == 3 + 4 + 6 + 3 + 4 + 48 + 2 + 2 + 4 + 5 + 5 + 1
+    # + the nearest pre-grasp (9) + the arm joints (7), on by default
+    assert n == 3 + 4 + 6 + 3 + 4 + 48 + 2 + 2 + 4 + 5 + 5 + 1 + 9 + 7
     shape = jax.eval_shape(pick_env.reset, jax.random.PRNGKey(0)).obs.shape
     assert shape == (n,)
     assert s0.obs.shape == s1.obs.shape == (B, n)
@@ -173,7 +174,7 @@ def test_pick_scene_builds_with_either_franka_source():
     for source in SOURCES:
         env = envs_mjx.make("pick", robot_source=source, grasp_check=False, grasp_candidates=32)
         assert env.scene.source.name == source
-        assert env.observation_size == 98 and env.action_size == 6
+        assert env.observation_size == 98 + 9 + 7 and env.action_size == 6  # + grasp target, arm joints
         p, r = env.kin.fk(env.q_home)
         np.testing.assert_allclose(p, [0.5545, 0.0, 0.5245], atol=2e-3)
         np.testing.assert_allclose(r[:, 2], [0.0, 0.0, -1.0], atol=2e-3)

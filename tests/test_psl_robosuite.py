@@ -516,7 +516,10 @@ def test_door_pose_and_angle_golden():
     assert R.door_angle(opened, d["n"]) == pytest.approx(0.35, abs=1e-6)
 
 
-def test_door_policy_turns_the_latch_then_pulls_along_the_normal():
+@pytest.mark.parametrize("sense", [1.0, -1.0])
+def test_door_policy_turns_the_latch_then_pulls_along_the_normal(sense):
+    # sense 1: the lever's free end down (as robosuite's demos); -1: up (its latch joint
+    # turns either way), for a wrist that cannot roll the other way
     latch, panel = _door_clouds()
     door = R.door_pose(latch, panel)
     pol = R.scripted_policy("Door")
@@ -532,25 +535,55 @@ def test_door_policy_turns_the_latch_then_pulls_along_the_normal():
             a, b = pull_from[:2] - hinge[:2], tcp[:2] - hinge[:2]
             angle = float(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b))
         dpos, grip, rot = pol(dict(door=door, tcp=tcp, grasp_rot=rot0, opening=opening,
-                                   door_angle=angle))  # fmt: skip
+                                   door_angle=angle, turn_sense=sense))  # fmt: skip
         if pol.phase == "pull" and pull_from is None:
             pull_from = tcp  # the turn ended here; this step already pulls
         assert np.linalg.norm(dpos) <= 0.05 + 1e-12
         tcp, opening, last = tcp + dpos, max(opening - 0.01, 0.015) if grip == 0 else 0.04, rot
         phases.append(pol.phase)
     assert phases.index("close") < phases.index("turn") < phases.index("pull")
-    # grasped 10 cm out along the lever, turned 1.45 rad end-down about n, swung 0.5 rad
+    # grasped 10 cm out along the lever, turned 1.45 rad end-down (up) about n, swung 0.5 rad
     # about the hinge: the handle 0.43 m out -> moved ~0.43 sin(0.5) = 0.21 m along +n
-    turned = door["axis"] + R.rot_axis(door["n"], -1.45) @ (g - door["axis"])
-    assert turned[2] == pytest.approx(0.163 - 0.1 * np.sin(1.45), abs=2e-3)
+    turned = door["axis"] + R.rot_axis(door["n"], -sense * 1.45) @ (g - door["axis"])
+    assert turned[2] == pytest.approx(0.163 - sense * 0.1 * np.sin(1.45), abs=2e-3)
     # the pull swung the handle about the hinge (sense: +n first) to the 0.5 rad limit
     assert 0.5 <= angle < 0.5 + 0.12
     np.testing.assert_allclose(pull_from, turned, atol=0.021)  # the turn within `follow`
     h = np.array([*hinge[:2], pull_from[2]])
     np.testing.assert_allclose(tcp, h + R.rot_z(angle) @ (pull_from - h), atol=2e-3)
     assert tcp[1] - turned[1] > 0.15  # ~0.4 m * sin(0.5) along +n
-    np.testing.assert_allclose(last, R.rot_z(angle) @ R.rot_axis(door["n"], -1.45) @ rot0,
+    np.testing.assert_allclose(last, R.rot_z(angle) @ R.rot_axis(door["n"], -sense * 1.45) @ rot0,
                                atol=1e-9)  # fmt: skip
+
+
+def test_door_grasp_turns_the_lever_the_way_the_wrist_can_roll():
+    # Door seed 3 (traced): the fingers-up grasp is the only one IK reaches, its wrist (joint 7)
+    # at 1.97 rad; turning the free end down rolls it +1.45 past the 2.90 limit, so the lever
+    # is turned up. With room both ways, end down (robosuite's usual turn) is kept.
+    from genjax.deploy.plan.sequencing import SequencerConfig
+    from genjax.planning.collision import default_kinematics
+
+    latch, panel = _door_clouds()
+    door = R.door_pose(latch, panel)
+    sc = object.__new__(R.RobosuiteScene)  # no peer: IK faked below
+    sc.kinematics, sc.cfg, sc.seq_cfg = default_kinematics(), R.RobosuiteSceneConfig(), SequencerConfig()
+
+    def fake(q7_up, err_down):
+        def solve(pos, rot):
+            up = rot[2, 1] > 0  # the fingers' (closing) axis up
+            return np.array([0, 0, 0, -2, 0, 2, q7_up if up else q7_up - np.pi]), 0.0 if up else err_down
+        return solve
+
+    for q7_up, err_down, want in ((1.97, 0.13, (1.0, -1.0)), (0.3, 0.13, (1.0, 1.0))):
+        solve = fake(q7_up, err_down)
+        sc._ik_solve, sc._ik_error = solve, lambda pos, rot, s=solve: s(pos, rot)[1]
+        rot = sc._door_grasp_rot(door)
+        assert (np.sign(rot[2, 1]), sc.door_turn_sense) == want, (q7_up, rot, sc.door_turn_sense)
+    # the fingers-down grasp reachable and roomy: still end down first
+    solve = fake(2.5, 0.0)
+    sc._ik_solve, sc._ik_error = solve, lambda pos, rot, s=solve: s(pos, rot)[1]
+    rot = sc._door_grasp_rot(door)
+    assert (np.sign(rot[2, 1]), sc.door_turn_sense) == (-1.0, 1.0)
 
 
 def test_held_nut_centre_undoes_the_hands_occlusion():

@@ -56,6 +56,8 @@ class PlaceConfig(PickConfig):
     """Configuration of the place skill (units: m, rad, s). Inherits pick's scene, control
     and scripted-grasp fields (they make the start states); place's own fields follow."""
 
+    obs_grasp_target: bool = field(False, doc="pick's observation input; place has none (must stay false)")
+    obs_arm_joints: bool = field(False, doc="pick's observation input; place has none (must stay false)")
     reward_scales: tuple[float, ...] = field(
         (1.0, 5.0), doc="scales of (rest-keypoint * grasp product, dir_change)"
     )

@@ -565,7 +565,11 @@ def load_teacher(path: str) -> tuple[str, dict, TeacherFn]:
                 )
             return pol(obs)
 
-        return meta["skill"], dict(meta.get("env_config", {})), teacher
+        import envs_mjx
+        from genjax.runs import with_predated
+
+        names = {f.name for f in dataclasses.fields(envs_mjx.default_config(meta["skill"]))}
+        return meta["skill"], with_predated(dict(meta.get("env_config", {})), names), teacher
     cfg_path = os.path.join(path, "config.json")
     if os.path.exists(cfg_path):
         import envs_mjx
@@ -575,9 +579,11 @@ def load_teacher(path: str) -> tuple[str, dict, TeacherFn]:
 
         with open(cfg_path) as f:
             record = json.load(f)
-        from genjax.runs import env_record_with_grasps, with_run_grasps
+        from genjax.runs import env_record_with_grasps, with_predated, with_run_grasps
 
-        env_cfg = from_dict(type(envs_mjx.default_config(record["skill"])), record["env"])
+        cfg_type = type(envs_mjx.default_config(record["skill"]))
+        record["env"] = with_predated(record["env"], {f.name for f in dataclasses.fields(cfg_type)})
+        env_cfg = from_dict(cfg_type, record["env"])
         env_cfg = with_run_grasps(path, env_cfg)  # the pre-grasps the teacher trained on
         env = envs_mjx.make(record["skill"], config=env_cfg)
         res = restore_policy(

@@ -565,6 +565,8 @@ def door_angle(points: np.ndarray, normal0) -> float:
 #: robosuite 1.5.2 door_lock.xml: lever from its axis to its end (m), lever half height,
 #: latch axis to hinge along the panel (0.175 + 0.255 m), cylinder radius at the axis
 DOOR_LEVER, DOOR_LEVER_HALF_Z, DOOR_HINGE, DOOR_HUB = 0.15, 0.02, 0.43, 0.025
+#: rad: joint 7 left to spare at the end of the door lever's turn (`_door_grasp_rot`)
+DOOR_WRIST_MARGIN = 0.15
 
 
 def door_pose(latch: np.ndarray, panel: np.ndarray) -> dict[str, np.ndarray]:
@@ -719,8 +721,9 @@ class NutPolicy:
 class DoorPolicy:
     """Door local policy (robosuite's lever-latched door): side grasp of the lever at
     `reach` m from its axis (hand pointing at the panel, `_door_grasp_rot`), turn it `turn` rad
-    end-down about the latch axis (TCP on the circle about the axis, the hand turning with
-    the lever), then pull the door open about its hinge (TCP swung about the hinge, the hand
+    about the latch axis, free end down (or up when `obs["turn_sense"]` is -1: the latch
+    joint turns either way, +-1.57 rad), the TCP on the circle about the axis and the hand
+    turning with the lever, then pull the door open about its hinge (TCP swung about the hinge, the hand
     turning with the door) until its perceived angle `obs["door_angle"]` reaches `pull` rad. Returns (TCP delta [3] m, gripper
     opening m, TCP rotation [3, 3]). From the door geometry estimated at the stage start
     (`door_pose`: the arm hides the lever as it arrives) and the TCP."""
@@ -748,6 +751,7 @@ class DoorPolicy:
             raise ValueError(f"condition: door policy has no {self.condition!r} behaviour")
         door, tcp, rot0 = obs["door"], obs["tcp"], obs["grasp_rot"]
         axis, n, u = door["axis"], door["n"], door["u"]
+        lever = float(obs.get("turn_sense", 1.0))  # 1: the lever's free end down, -1: up
         if self.phase == "approach":  # in front of the lever, then in along -n
             goal = axis + self.reach * u
             along = float((tcp - goal) @ n)
@@ -766,19 +770,19 @@ class DoorPolicy:
             if self.count >= self.close_steps and (still or self.count >= self.until_closed):
                 self.phase, self.r = "turn", tcp - axis  # the grasp as it closed
             return np.zeros(3), 0.0, rot0
-        if self.phase == "turn":  # free end down: about n, u turns towards -z
-            if np.linalg.norm(axis + rot_axis(n, -self.angle) @ self.r - tcp) < self.follow:
+        if self.phase == "turn":  # free end down: about n, u turns towards -z (sense 1)
+            if np.linalg.norm(axis + rot_axis(n, -lever * self.angle) @ self.r - tcp) < self.follow:
                 if self.angle >= self.turn:
                     self.phase, self.angle = "pull", 0.0
                 else:
                     self.angle = min(self.angle + self.d_turn, self.turn)
             if self.phase == "turn":
-                turn = rot_axis(n, -self.angle)
+                turn = rot_axis(n, -lever * self.angle)
                 return self._toward(axis + turn @ self.r - tcp), 0.0, turn @ rot0
         # pull: about the vertical hinge, from where the hand is (the lever turns on in the
         # grasp after the turn, and slips), the sense that moves the handle along +n; the
         # hand turns with the door (its perceived angle)
-        turn = rot_axis(n, -self.turn)
+        turn = rot_axis(n, -lever * self.turn)
         hinge = np.array([door["hinge"][0], door["hinge"][1], tcp[2]])
         sense = 1.0 if np.cross([0.0, 0.0, 1.0], tcp - hinge) @ n > 0 else -1.0
         self.angle = float(obs.get("door_angle", 0.0))
@@ -852,6 +856,7 @@ class RobosuiteScene:
         self._q_start = np.zeros(7)  # the episode's start joints (`ik_seeds`; set by reset)
         self.door_est: dict | None = None  # door geometry at the stage start (`door_pose`)
         self.door_rot0: np.ndarray | None = None
+        self.door_turn_sense = 1.0  # `_door_grasp_rot`'s choice (the DoorPolicy's turn sense)
         #: learned skills: the `psl_wrist` request (`wrist_request`; None: no wrist camera)
         self.wrist: dict | None = None
         self.wrist_s: list[float] = []  # seconds per wrist render round trip
@@ -956,19 +961,37 @@ class RobosuiteScene:
         """Side grasp of a door lever: the hand points at the panel (-n), fingers closing
         vertically across the lever's height (a top-down hand, ~0.2 m long along its
         fingers' axis, would reach into the panel 0.1 m behind the lever); the turn is then
-        a wrist roll. Of fingers-axis up / down, the one whose grasp pose and 1.45 rad
-        turned pose our IK reaches best from the current joints."""
+        a wrist roll. Sets `door_turn_sense` (the `DoorPolicy` turn: 1 free end down, -1 up).
+        Of fingers-axis up / down and the two senses, one whose pre-grasp, grasp and 1.45 rad
+        turned poses our IK reaches from the current joints and whose wrist (joint 7, the roll about
+        the approach axis) can make the turn from the grasp's IK solution with
+        `DOOR_WRIST_MARGIN` rad to spare (IK solves each pose on its own, but the hand turns
+        the lever continuously: Door seed 3, the wrist at 1.97 rad reached its limit 2.90
+        mid-turn, the hand stuck with the door at 0.26 of 0.3 rad); end down first, then the
+        smallest IK error."""
         n = door["n"]
         pol = DoorPolicy()
         g = door["axis"] + pol.reach * door["u"]
-        turn = rot_axis(n, -pol.turn)
+        lo, hi = float(self.kinematics.lower[6]), float(self.kinematics.upper[6])
+        tol = self.seq_cfg.ik_tolerance
         best = None
         for up in (1.0, -1.0):
             y = np.array([0.0, 0.0, up])
             rot = np.stack([np.cross(y, -n), y, -n], 1)
-            err = self._ik_error(g, rot) + self._ik_error(door["axis"] + turn @ (g - door["axis"]),
-                                                          turn @ rot)  # fmt: skip
-            best = min(best or (err, up, rot), (err, up, rot), key=lambda b: b[0])
+            q_g, err_g = self._ik_solve(g, rot)
+            # and the pre-grasp the sequencer reaches first (`stage_shift`)
+            err_g = max(err_g, self._ik_error(g + self.cfg.door_standoff * n, rot))
+            for sense in (1.0, -1.0):
+                turn = rot_axis(n, -sense * pol.turn)
+                err_t = self._ik_error(door["axis"] + turn @ (g - door["axis"]), turn @ rot)
+                # the turn as a roll about the hand's own z (the approach axis): joint 7's travel
+                rel = rot.T @ turn @ rot
+                q7 = float(q_g[6]) + float(np.arctan2(rel[1, 0], rel[0, 0]))
+                bad = (max(err_g, err_t) > tol
+                       or not lo + DOOR_WRIST_MARGIN <= q7 <= hi - DOOR_WRIST_MARGIN)  # fmt: skip
+                cand = ((bad, sense != 1.0, err_g + err_t), sense, rot)
+                best = cand if best is None or cand[0] < best[0] else best
+        self.door_turn_sense = best[1]
         return best[2]
 
     @property
@@ -981,6 +1004,10 @@ class RobosuiteScene:
     def _ik_error(self, pos, rot) -> float:
         """Final error (m + rad) of our IK to a TCP pose: from the current joints, else the
         smallest from `ik_seeds` (the sequencer's restarts)."""
+        return self._ik_solve(pos, rot)[1]
+
+    def _ik_solve(self, pos, rot) -> tuple[np.ndarray, float]:
+        """(joints [7], final error m + rad) of `_ik_error`'s IK."""
         if self._ik is None:
             import functools
 
@@ -992,7 +1019,7 @@ class RobosuiteScene:
                               np.asarray(r, np.float32))  # fmt: skip
             return q, float(err)
 
-        return solve_ik(ik, self.q, pos, rot, self.ik_seeds, self.seq_cfg.ik_tolerance)[1]
+        return solve_ik(ik, self.q, pos, rot, self.ik_seeds, self.seq_cfg.ik_tolerance)
 
     def _fit_nut(self, frames, label: str, points: np.ndarray):
         """`fit_nut_pose` of nut `label` from its cloud `points` in `frames`, fitted once per
@@ -1056,7 +1083,7 @@ class RobosuiteScene:
             out["wrist"] = functools.partial(self.wrist_frame, label)
             out["handle"] = bool(self.spec.door) and step.target == self.spec.door[0]
         if self.spec.door and step.target == self.spec.door[0]:
-            out.update(door=self.door_est, grasp_rot=self.door_rot0)
+            out.update(door=self.door_est, grasp_rot=self.door_rot0, turn_sense=self.door_turn_sense)
             panel = P.object_cloud(frames, self.segmenter, self.spec.door[1], self.cloud)
             if len(panel) >= 10:
                 out["door_angle"] = door_angle(panel, self.door_est["n"])

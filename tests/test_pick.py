@@ -345,3 +345,15 @@ def test_pick_optional_observations():
     terms = {k: s.metrics[f"reward/{k}"] for k in REWARD_TERMS}
     again = jax.vmap(lambda d, i, tm: env._obs(d, i, tm, jnp.zeros(())))(s.data, s.info, terms)
     np.testing.assert_allclose(np.asarray(again), obs, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_pick_grasp_check_builds_with_the_grasp_target_observed(tmp_path, monkeypatch):
+    # The scripted grasp check runs at construction, before the kept pre-grasps exist, and
+    # builds states (observation included) through `compose`: with `obs_grasp_target` on (the
+    # default) that raised AttributeError on the first GPU run of 2026-12-24.
+    monkeypatch.setenv("GENJAX_CACHE", str(tmp_path))  # no cached verdicts: the check runs
+    env = envs_mjx.make("pick", grasp_candidates=4, grasp_check_trials=1, num_clutter=0,
+                        num_obstacles=0)
+    assert env.config.obs_grasp_target and env.observation_size == 3 + 4 + 6 + 3 + 4 + 48 + 2 + 2 + 5 + 1 + 9 + 7
+    assert len(env.grasp_keep) <= 4

@@ -136,3 +136,24 @@ def test_parity_mjx_vs_cpu_pick(pick_env):
         # TCP position (obs[0:3]) and object pose (obs[13:20]) within 5 mm
         np.testing.assert_allclose(np.asarray(sm.obs[:3]), np.asarray(sc.obs[:3]), atol=5e-3)
         np.testing.assert_allclose(np.asarray(sm.obs[13:16]), np.asarray(sc.obs[13:16]), atol=5e-3)
+
+
+def test_replay_builds_a_skill_export_on_the_env_it_trained_on(monkeypatch):
+    # A `genjax export` of a skill expert records its env config: replay rebuilds that env
+    # (here a cylinder, trained before the teacher inputs existed: they stay off) on MJX-jax,
+    # not the task's defaults, which would observe 114 numbers and a box.
+    import dataclasses
+
+    from envs_mjx.core.config import to_dict
+    from genjax.deploy import adapter
+    from genjax.deploy.replay import make_our_task
+
+    rec = to_dict(dataclasses.replace(envs_mjx.default_config("pick"), object_family="cylinder",
+                                      grasp_check=False, grasp_candidates=32, impl="warp"))  # fmt: skip
+    for k in ("obs_grasp_target", "obs_arm_joints"):
+        del rec[k]
+    monkeypatch.setattr(adapter, "CpuEnv", lambda env: env)  # the env, not its compiled twin
+    cfg = {"metadata": {"skill": "pick", "env_config": rec}, "action_size": 6}
+    env, raps = make_our_task("pick", cfg, False, {"num_clutter": 0})
+    assert raps is None and env.config.impl == "jax" and env.config.object_family == "cylinder"
+    assert not env.config.obs_grasp_target and env.observation_size == 98 - 5 * 2  # no clutter

@@ -84,7 +84,20 @@ def make_our_task(
     from genjax.deploy.adapter import CpuEnv
 
     meta = (policy_config or {}).get("metadata", {})
-    env = envs_mjx.make(task, **{**meta.get("env_overrides", {}), **(overrides or {})})
+    if meta.get("env_config") and meta.get("skill") == task:
+        # a `genjax export` of a skill expert: the env it trained on (object, handle, kept
+        # pre-grasps, observation inputs), on MJX-jax beside the CPU adapter
+        import dataclasses
+
+        from envs_mjx.core.config import from_dict
+        from genjax.runs import with_predated
+
+        cfg_type = type(envs_mjx.default_config(task))
+        rec = with_predated(dict(meta["env_config"]), {f.name for f in dataclasses.fields(cfg_type)})
+        env = envs_mjx.make(task, config=from_dict(cfg_type, {**rec, "impl": "jax"}),
+                            **(overrides or {}))  # fmt: skip
+    else:
+        env = envs_mjx.make(task, **{**meta.get("env_overrides", {}), **(overrides or {})})
     want = None if policy_config is None else int(policy_config["action_size"])
     raps = None
     if raps_random or (want is not None and want != env.action_size):

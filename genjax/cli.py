@@ -15,7 +15,6 @@ field.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -413,7 +412,7 @@ def _export(run_dir: str, out: str, result=None, env=None, best: bool = False) -
         from genjax.rl.ppo.train import restore_policy
 
         cfg_type = type(envs_mjx.default_config(record["skill"]))
-        record["env"] = with_predated(record["env"], {f.name for f in dataclasses.fields(cfg_type)})
+        record["env"] = with_predated(record["env"], cfg_type)
         env_cfg = with_run_grasps(run_dir, from_dict(cfg_type, record["env"]))
         ppo_cfg = from_dict(PPOConfig, record["ppo"])
         env = envs_mjx.make(record["skill"], config=env_cfg)

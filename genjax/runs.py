@@ -23,9 +23,10 @@ GRASP_KEEP = "grasp_keep.json"
 PREDATED = {"obs_grasp_target": False, "obs_arm_joints": False}
 
 
-def with_predated(env_record: dict, names) -> dict:
-    """`env_record` (a recorded env config) with each `PREDATED` field among `names` (the
-    skill config's field names) that it lacks set to the value it ran with."""
+def with_predated(env_record: dict, cfg) -> dict:
+    """`env_record` (a recorded env config) with each `PREDATED` field of `cfg` (the skill's
+    config dataclass, or its field names) that it lacks set to the value it ran with."""
+    names = {f.name for f in dataclasses.fields(cfg)} if dataclasses.is_dataclass(cfg) else set(cfg)
     return {**{k: v for k, v in PREDATED.items() if k in names and k not in env_record}, **env_record}
 
 

@@ -87,13 +87,11 @@ def make_our_task(
     if meta.get("env_config") and meta.get("skill") == task:
         # a `genjax export` of a skill expert: the env it trained on (object, handle, kept
         # pre-grasps, observation inputs), on MJX-jax beside the CPU adapter
-        import dataclasses
-
         from envs_mjx.core.config import from_dict
         from genjax.runs import with_predated
 
         cfg_type = type(envs_mjx.default_config(task))
-        rec = with_predated(dict(meta["env_config"]), {f.name for f in dataclasses.fields(cfg_type)})
+        rec = with_predated(dict(meta["env_config"]), cfg_type)
         env = envs_mjx.make(task, config=from_dict(cfg_type, {**rec, "impl": "jax"}),
                             **(overrides or {}))  # fmt: skip
     else:

@@ -568,8 +568,8 @@ def load_teacher(path: str) -> tuple[str, dict, TeacherFn]:
         import envs_mjx
         from genjax.runs import with_predated
 
-        names = {f.name for f in dataclasses.fields(envs_mjx.default_config(meta["skill"]))}
-        return meta["skill"], with_predated(dict(meta.get("env_config", {})), names), teacher
+        cfg_type = type(envs_mjx.default_config(meta["skill"]))
+        return meta["skill"], with_predated(dict(meta.get("env_config", {})), cfg_type), teacher
     cfg_path = os.path.join(path, "config.json")
     if os.path.exists(cfg_path):
         import envs_mjx
@@ -582,7 +582,7 @@ def load_teacher(path: str) -> tuple[str, dict, TeacherFn]:
         from genjax.runs import env_record_with_grasps, with_predated, with_run_grasps
 
         cfg_type = type(envs_mjx.default_config(record["skill"]))
-        record["env"] = with_predated(record["env"], {f.name for f in dataclasses.fields(cfg_type)})
+        record["env"] = with_predated(record["env"], cfg_type)
         env_cfg = from_dict(cfg_type, record["env"])
         env_cfg = with_run_grasps(path, env_cfg)  # the pre-grasps the teacher trained on
         env = envs_mjx.make(record["skill"], config=env_cfg)

@@ -493,13 +493,15 @@ class PickEnv(Env):
         return pos[i], rot[i]
 
     def compose(self, rng, obj_pos, obj_quat, tcp_pos, tcp_rot, clutter_xy, clutter_yaw,
-                obstacle_xy, obstacle_yaw, obstacle_present, object_id=None) -> State:
+                obstacle_xy, obstacle_yaw, obstacle_present, object_id=None, observe=True) -> State:
         """Initial `State` from explicit poses (world frame, m / rad); `reset` samples them.
 
         clutter_xy [num_clutter, 2], clutter_yaw [num_clutter]; obstacle_xy [num_obstacles, 2],
         obstacle_yaw [num_obstacles], obstacle_present bool [num_obstacles] (absent ones are
         parked far away). The arm configuration comes from IK to (tcp_pos, tcp_rot).
         object_id: int32 [] object of the multi-object batch (required there, else unused).
+        observe=False (static): an empty `obs`, for the scripted grasp check, which reads none
+        and runs at construction, before the kept pre-grasps `obs_grasp_target` needs exist.
         """
         cfg = self.config
         q_arm, ik_err = self.kin.ik(self.q_home, tcp_pos, tcp_rot)
@@ -545,7 +547,7 @@ class PickEnv(Env):
         terms = {k: jnp.zeros(()) for k in REWARD_TERMS}
         metrics = {**{f"reward/{k}": v for k, v in terms.items()}, "success": jnp.zeros(()),
                    "lift": jnp.zeros(()), "diverged": jnp.zeros(())}
-        obs = self._obs(data, info, terms, jnp.zeros(()), tcp)
+        obs = self._obs(data, info, terms, jnp.zeros(()), tcp) if observe else jnp.zeros((0,), jnp.float32)
         return State(data=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                      metrics=metrics, info=info)
 
@@ -635,7 +637,7 @@ class PickEnv(Env):
             return self.compose(jax.random.PRNGKey(0), obj_pos, obj_quat,
                                 obj_pos + rot @ grasp_pos + dpos, drot @ rot @ g_rot,
                                 far, jnp.zeros((n_c,)), jnp.zeros((n_o, 2)), jnp.zeros((n_o,)),
-                                jnp.zeros((n_o,), bool), object_id=object_id)
+                                jnp.zeros((n_o,), bool), object_id=object_id, observe=False)
 
         # The gripper (and the key-point reward) is symmetric under a half turn about the
         # approach axis: the grasp is reached if either twin is, so an object yaw that puts
@@ -696,11 +698,7 @@ class PickEnv(Env):
             parts.append(info["obstacles"].reshape(-1))
         parts += [jnp.stack([terms[k] for k in REWARD_TERMS]), jnp.reshape(last, (1,))]
         if self.config.obs_grasp_target:
-            if nearest is None and not hasattr(self, "_grasp_pos"):
-                # the scripted grasp check at construction (it reads no observation) runs
-                # before the kept pre-grasps exist
-                nearest = (p, r)
-            elif nearest is None:
+            if nearest is None:
                 gp, gr = self._grasps_world(obj_pos, obj_quat, self._object_id(data))
                 nearest = _nearest_pick_grasp(p, r, gp, gr)[1:]
             tp, trot = nearest

@@ -7,6 +7,12 @@
 #   bash benchmarks/neural_mp_gpu.sh eval SECONDS PROBLEMS [LIMIT] `genjax mp-eval` of the base
 #       policy and of policy + TTO (100 x 100 rollouts), two processes at once, on the held-out
 #       problem JSON (.xz ok); reports are rewritten after every problem
+#   bash benchmarks/neural_mp_gpu.sh stash 0                     only gather carried data (below)
+# Carried data: shards made elsewhere with the same dataset key (`genjax datagen neural-mp
+# --seed 0 --shard-size 4`, e.g. on a CPU between sessions) travel in the git-ignored
+# `data/mp_carry*/` folders (manifest.json + shard_*.h5; `benchmarks/mp_carry_split.py`
+# splits a dataset into carry-sized folders, one per consecutive call); every stage first gathers what arrived into /tmp/mpcarry, and datagen/train
+# start /tmp/mpdata from it once every shard its manifest lists is there (datagen resumes it).
 # Data in /tmp/mpdata, run in /tmp/mprun; logs, summaries and reports of every stage so far
 # collect in /tmp/mpout and return as ONE file, $OUT/mp.tar, refreshed every 20 s (a call
 # brings back at most 8 files).
@@ -26,7 +32,20 @@ m = json.load(open(sys.argv[1] + "/manifest.json"))
 print(json.dumps({k: v for k, v in m.items() if k != "shards"} | {"num_shards": len(m["shards"])}))
 EOF
 }
+mkdir -p /tmp/mpcarry; cp -n data/mp_carry*/* /tmp/mpcarry/ 2>/dev/null
+if [ ! -f $D/manifest.json ] && [ -f /tmp/mpcarry/manifest.json ]; then
+  if python3 - <<'EOF'
+import json, os, sys
+m = json.load(open("/tmp/mpcarry/manifest.json"))
+missing = [s["file"] for s in m["shards"] if not os.path.exists("/tmp/mpcarry/" + s["file"])]
+print(f"carried data: {m['num_trajectories']} trajectories in {len(m['shards'])} shards, "
+      f"{len(missing)} shards still to carry")
+sys.exit(1 if missing else 0)
+EOF
+  then mkdir -p $D && cp /tmp/mpcarry/* $D/; fi
+fi
 case $STAGE in
+stash) ;;
 datagen)
   W=${3:-12}
   t0=$(date +%s)

@@ -1,7 +1,8 @@
 # GPU: PSL-PPO (full preset, 4096 worlds, traced IK sequencing between stages) on
 # psl_pick_place and psl_nut_peg in one device call, each task under a wall-clock budget
 # (compile included, `--ppo.max_seconds`); writes success vs wall-clock to $OUT/psl_mjx_gpu.json.
-# Usage (device tool): bash benchmarks/psl_gpu.sh [SECONDS_PER_TASK] [TASKS]
+# Usage (device tool): [FLAGS="--impl warp --num-envs 8192"] bash benchmarks/psl_gpu.sh [SECONDS_PER_TASK] [TASKS]
+# (FLAGS: extra `genjax train` flags for every task; warp needs benchmarks/warp_setup.sh first)
 source benchmarks/gpu_setup.sh
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
 S=${1:-240}; TASKS=${2:-psl_pick_place,psl_nut_peg}
@@ -11,7 +12,7 @@ for T in ${TASKS//,/ }; do
   RUN=/tmp/psl_runs/$T
   rm -rf $RUN
   START=$(date +%s)
-  timeout $(( S + 120 )) python3 -m genjax.cli train $T --preset full --out $RUN \
+  timeout $(( S + 120 )) python3 -m genjax.cli train $T --preset full --out $RUN $FLAGS \
     --ppo.max_seconds $(( S - EVAL_S )) 2>&1 | grep -v -i warn | tr '\r' '\n' | grep -v "it/s\]$" | tail -8
   echo "$T: call wall $(( $(date +%s) - START )) s"
   mkdir -p $OUT/$T && cp $RUN/metrics.jsonl $RUN/config.json $RUN/eval.json $RUN/curve.png $OUT/$T/ 2>/dev/null

@@ -63,6 +63,10 @@ class PandaTaskConfig:
     tcp_start: tuple[float, ...] = field(
         (0.45, 0.0, 0.25), doc="TCP position of the home posture episodes start at or near (m)"
     )
+    naconmax: int = field(
+        0, doc="warp only: contact buffer over all worlds (0 = 48 per world x 8192)", low=0
+    )
+    njmax: int = field(0, doc="warp only: constraint rows per world (0 = 256)", low=0)
 
     def __post_init__(self):
         for name in ("kp", "kd"):
@@ -111,8 +115,18 @@ class PandaTableTask(Env):
         self.q_home = jnp.asarray(ik_home(self.kin, np.asarray(cfg.tcp_start)), jnp.float32)
         self.mjx_model = put_model(m, cfg.impl)
         self._mocap_parents = mocap_parents(m)  # the door's base (follow_mocap)
-        self._data0 = mjx.make_data(m, impl=cfg.impl)
+        # MuJoCo Warp's contact buffer serves every world of a batch: sized for thousands
+        # (its default holds one world's), its data is made inside the traced reset
+        self._data_kwargs = {}
+        if cfg.impl == "warp":
+            self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)
+        self._data0 = None if cfg.impl == "warp" else mjx.make_data(m, impl=cfg.impl)
         self._resolve(m)
+
+    def _make_data(self) -> mjx.Data:
+        if self._data0 is not None:
+            return self._data0
+        return mjx.make_data(self.mj_model, impl=self.config.impl, **self._data_kwargs)
 
     # RAPS low-level protocol ------------------------------------------------
     @property
@@ -197,7 +211,7 @@ class PandaTableTask(Env):
             k_tcp, (3,), minval=-cfg.tcp_noise, maxval=cfg.tcp_noise
         )
         q_arm, _ = self.kin.ik(self.q_home, tcp, jnp.asarray(TCP_DOWN), iters=30)
-        data = self._data0
+        data = self._make_data()
         qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32).at[self.kin.qpos_adr].set(q_arm)
         qpos = qpos.at[self._finger_qadr].set(FINGER_MAX)
         data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel))

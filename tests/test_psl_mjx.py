@@ -553,3 +553,31 @@ def test_unwrapped_step_and_action_repeat_match_always_sequence(guarded_vs_alway
     np.testing.assert_array_equal(np.asarray(ref[1].info["stage"]), [1, 1, 1, 1])
     got = one_step_each(jax.jit(stack.step), ref, 3)
     _assert_same_trajectory(got, ref, atol=1e-3)
+
+
+@pytest.mark.slow  # warp's LLVM kernel compile on a cold CPU
+def test_pick_place_on_warp_matches_mjx_jax():
+    """`impl="warp"` (MuJoCo Warp, here on warp's CPU device) steps the PSL task as MJX-jax
+    does under jit+vmap, its data made in the traced reset with a contact buffer for the
+    whole batch (its default holds one world's): same keys and actions, same states."""
+    b = 4
+    keys = jax.random.split(jax.random.PRNGKey(1), b)
+    act = jnp.tile(jnp.array([0.0, 0.0, -0.5, 0.0, 0.0, 0.0, 1.0]), (b, 1))
+    out = {}
+    for impl in ("jax", "warp"):
+        env = envs_mjx.make("psl_pick_place", impl=impl, naconmax=48 * b)
+        s = jax.jit(jax.vmap(env.reset))(keys)
+        step = jax.jit(jax.vmap(env.step))
+        states = [s]
+        for _ in range(3):
+            states.append(step(states[-1], act))
+        out[impl] = states
+    shared = [x.shape for x in jax.tree.leaves(out["warp"][0].data) if x.ndim and x.shape[0] != b]
+    assert shared  # the contact buffer over all worlds
+    np.testing.assert_allclose(out["warp"][0].obs, out["jax"][0].obs, atol=1e-5)
+    w, j = out["warp"][-1], out["jax"][-1]
+    assert np.all(np.isfinite(w.obs)) and np.all(np.isfinite(w.reward))
+    assert float(jnp.abs(w.data.qpos - out["warp"][0].data.qpos).max()) > 1e-3  # it moved
+    np.testing.assert_allclose(w.data.qpos, j.data.qpos, atol=1e-4)
+    np.testing.assert_allclose(w.obs, j.obs, atol=1e-4)
+    np.testing.assert_allclose(w.reward, j.reward, atol=1e-4)

@@ -173,3 +173,27 @@ def test_workspace_clip(kinematic):
     assert float(s.data["pos"][2]) == pytest.approx(0.11, abs=1e-5)
     # target clipped to z = 0.11: in the band at step 10 (z 0.10) and steps 11..40 (z 0.11)
     assert float(s.reward) == pytest.approx(31.0)
+
+
+@pytest.mark.slow  # warp's LLVM kernel compile on a cold CPU
+def test_raps_door_on_warp_matches_mjx_jax():
+    """The RAPS door replica on `impl="warp"` (MuJoCo Warp, warp's CPU device) under
+    jit+vmap: its data made in the traced reset with one contact buffer for the batch, the
+    same reset and the same primitive step as MJX-jax (same keys, same hybrid action)."""
+    import envs_mjx
+
+    b = 2
+    keys = jax.random.split(jax.random.PRNGKey(1), b)
+    out = {}
+    for impl in ("jax", "warp"):
+        env = envs_mjx.make("raps_door", impl=impl, naconmax=48 * b)
+        s = jax.jit(jax.vmap(env.reset))(keys)
+        act = jnp.tile(jnp.linspace(-0.5, 0.5, env.action_size), (b, 1))
+        out[impl] = (s, jax.jit(jax.vmap(env.step))(s, act))
+    (j0, j1), (w0, w1) = out["jax"], out["warp"]
+    assert [x.shape for x in jax.tree.leaves(w0.data) if x.ndim and x.shape[0] != b]
+    np.testing.assert_allclose(w0.obs, j0.obs, atol=1e-5)
+    assert float(jnp.abs(w1.data.qpos - w0.data.qpos).max()) > 1e-3  # the primitive moved it
+    np.testing.assert_allclose(w1.data.qpos, j1.data.qpos, atol=1e-4)
+    np.testing.assert_allclose(w1.obs, j1.obs, atol=1e-4)
+    np.testing.assert_allclose(w1.reward, j1.reward, atol=1e-4)

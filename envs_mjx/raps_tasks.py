@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.core.backend import follow_mocap, mocap_parents, put_model
+from envs_mjx.core.backend import DataMaker, follow_mocap, mocap_parents, put_model
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
 from envs_mjx.registry import register
@@ -115,18 +115,8 @@ class PandaTableTask(Env):
         self.q_home = jnp.asarray(ik_home(self.kin, np.asarray(cfg.tcp_start)), jnp.float32)
         self.mjx_model = put_model(m, cfg.impl)
         self._mocap_parents = mocap_parents(m)  # the door's base (follow_mocap)
-        # MuJoCo Warp's contact buffer serves every world of a batch: sized for thousands
-        # (its default holds one world's), its data is made inside the traced reset
-        self._data_kwargs = {}
-        if cfg.impl == "warp":
-            self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)
-        self._data0 = None if cfg.impl == "warp" else mjx.make_data(m, impl=cfg.impl)
+        self._make_data = DataMaker(m, cfg.impl, cfg.naconmax, cfg.njmax)
         self._resolve(m)
-
-    def _make_data(self) -> mjx.Data:
-        if self._data0 is not None:
-            return self._data0
-        return mjx.make_data(self.mj_model, impl=self.config.impl, **self._data_kwargs)
 
     # RAPS low-level protocol ------------------------------------------------
     @property

@@ -284,7 +284,7 @@ def test_warp_grasp_check_agrees_with_mjx_jax(pick_env, tmp_path, monkeypatch):
     ok_warp = env._cached_grasp_check(pos, rot)
     assert 3 <= ok_jax.sum() <= 6, ok_jax  # the case discriminates: some lift, some do not
     assert (ok_warp == ok_jax).sum() >= 6, (ok_warp, ok_jax)
-    assert env._data_kwargs["naconmax"] == 8  # the training buffer is restored
+    assert env._make_data.kwargs["naconmax"] == 8  # the training buffer is restored
 
 
 def test_grasp_target_obs_golden():

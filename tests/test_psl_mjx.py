@@ -196,7 +196,8 @@ def test_env_conditions_on_constructed_states(pp):
 def test_nut_around_peg_condition(nut_env):
     nut = nut_env
     t = jnp.array([0.55, 0.12, 0.0])  # peg base on the table
-    d = nut._data0.replace(mocap_pos=nut._data0.mocap_pos.at[nut._target_mocap].set(t))
+    d0 = nut._make_data()
+    d = d0.replace(mocap_pos=d0.mocap_pos.at[nut._target_mocap].set(t))
     # (the arm at qpos0 points straight up: nothing is in its fingers)
     down = t + jnp.array([0.004, -0.003, nut.RING_HALF_Z])  # nut on the table, peg in the hole
     assert bool(nut.place_done(_set_obj(nut, d, down)))

@@ -31,6 +31,26 @@ def put_model(m: mujoco.MjModel, impl: str, warp_graph_mode: str = "auto") -> mj
     return mjx.put_model(m, impl=impl, graph_mode=_mode(warp_graph_mode))
 
 
+
+class DataMaker:
+    """A fresh `mjx.Data` for one world of a batch: call it inside the traced reset. MJX-jax:
+    one Data made here and reused (a jit constant). MuJoCo Warp: made at each call from the
+    MjModel (host arrays, a jit constant too) with one contact buffer for every world of the
+    batch, `naconmax` contacts in all (0: 48 per world x 8192; warp's own default holds one
+    world's), and `njmax` constraint rows per world (0: 256). `kwargs` may be swapped for a
+    while (a batch of another size, e.g. a grasp check's chunk of worlds)."""
+
+    def __init__(self, m: mujoco.MjModel, impl: str, naconmax: int = 0, njmax: int = 0):
+        self.m, self.impl = m, impl
+        warp = impl == "warp"
+        self.kwargs = dict(naconmax=naconmax or 48 * 8192, njmax=njmax or 256) if warp else {}
+        self.data0 = None if warp else mjx.make_data(m, impl=impl)
+
+    def __call__(self) -> mjx.Data:
+        if self.data0 is not None:
+            return self.data0
+        return mjx.make_data(self.m, impl=self.impl, **self.kwargs)
+
 def _check(warp_graph_mode: str) -> None:
     if warp_graph_mode not in WARP_GRAPH_MODES:
         raise ConfigError(f"warp_graph_mode: {warp_graph_mode!r} is not one of {WARP_GRAPH_MODES}")

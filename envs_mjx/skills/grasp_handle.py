@@ -48,7 +48,13 @@ from envs_mjx.assets.articulated import (
     sample_handle_grasps,
     sample_placement,
 )
-from envs_mjx.core.backend import WARP_GRAPH_MODES, follow_mocap, mocap_parents, put_model
+from envs_mjx.core.backend import (
+    WARP_GRAPH_MODES,
+    DataMaker,
+    follow_mocap,
+    mocap_parents,
+    put_model,
+)
 from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State
@@ -454,10 +460,7 @@ class ArticulatedSkillEnv(Env):
         self._grip_centre = jnp.asarray(self.handle.grip_centre, jnp.float32)
         self.q_home = jnp.asarray(_home_q(self.kin), jnp.float32)
         self.mjx_model = put_model(m, cfg.impl, cfg.warp_graph_mode)
-        self._data_kwargs = {}
-        if cfg.impl == "warp":
-            self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)
-        self._data0 = None if cfg.impl == "warp" else mjx.make_data(m, impl=cfg.impl)
+        self._make_data = DataMaker(m, cfg.impl, cfg.naconmax, cfg.njmax)
         if self.handle_set is not None:
             self._init_multi(grasps)
             return
@@ -549,12 +552,6 @@ class ArticulatedSkillEnv(Env):
     @staticmethod
     def _row(x, hid):
         return x if hid is None else x[hid]
-
-    def _make_data(self):
-        if self._data0 is not None:
-            return self._data0
-        # MJX's Warp data is allocated from the MjModel (host arrays, a jit constant)
-        return mjx.make_data(self.mj_model, impl=self.config.impl, **self._data_kwargs)
 
     def _tcp(self, data):
         q = data.qpos[self.kin.qpos_adr]

@@ -32,7 +32,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs_mjx.assets._grasps import grasp_check_line, kept_grasps
-from envs_mjx.core.backend import WARP_GRAPH_MODES, put_model
+from envs_mjx.core.backend import WARP_GRAPH_MODES, DataMaker, put_model
 from envs_mjx.core.cache import cache_root, model_fingerprint, save_npy
 from envs_mjx.core.config import ConfigError, field, validate
 from envs_mjx.core.env import Env, State, tree_where
@@ -297,10 +297,7 @@ class PickEnv(Env):
         self.q_home = jnp.asarray(_home_q(self.kin), jnp.float32)
         self._finger_open = FINGER_MAX
         self.mjx_model = put_model(m, cfg.impl, cfg.warp_graph_mode)
-        self._data_kwargs = {}
-        if cfg.impl == "warp":
-            self._data_kwargs = dict(naconmax=cfg.naconmax or 48 * 8192, njmax=cfg.njmax or 256)
-        self._data0 = None if cfg.impl == "warp" else mjx.make_data(m, impl=cfg.impl)
+        self._make_data = DataMaker(m, cfg.impl, cfg.naconmax, cfg.njmax)
         if self.objects is not None:
             self._init_multi(multi, grasps)
             return
@@ -394,12 +391,6 @@ class PickEnv(Env):
         return self.config.episode_length
 
     # ---------------------------------------------------------------- helpers
-    def _make_data(self):
-        if self._data0 is not None:
-            return self._data0
-        # MJX's Warp data is allocated from the MjModel (host arrays, a jit constant)
-        return mjx.make_data(self.mj_model, impl=self.config.impl, **self._data_kwargs)
-
     def _object_pose(self, qpos):
         a = self._obj_qadr
         return qpos[a:a + 3], qpos[a + 3:a + 7]
@@ -591,9 +582,9 @@ class PickEnv(Env):
         check = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, None, None, 0))))
         ok = np.ones(len(pos), bool)
         chunk = 256  # bounded memory: chunk x trials worlds per call
-        saved = self._data_kwargs
+        saved = self._make_data.kwargs
         if cfg.impl == "warp":  # Warp's one contact buffer serves the whole chunk of worlds
-            self._data_kwargs = dict(saved, naconmax=48 * chunk * trials)
+            self._make_data.kwargs = dict(saved, naconmax=48 * chunk * trials)
         try:
             for s in range(0, len(pos), chunk):
                 sl = slice(s, s + chunk)
@@ -601,7 +592,7 @@ class PickEnv(Env):
                           jnp.asarray(oid_arg[sl]), jnp.asarray(keys[sl]))
                 ok[sl] = np.asarray(r).all(axis=1)
         finally:
-            self._data_kwargs = saved
+            self._make_data.kwargs = saved
         save_npy(path, ok)
         return ok
 

@@ -221,3 +221,28 @@ def test_raps_mjx_makes_the_primitive_logits_the_network_head():
     assert (raps.num_primitives, cfg.network.head_size, cfg.num_envs) == (2, 2, 8)
     cfg, _ = mod.configs(preset, sets={"ppo": {"network.head_size": "1"}})
     assert cfg.network.head_size == 1
+
+
+def test_mp_carry_split_moves_every_shard_into_carry_sized_folders(tmp_path):
+    """mp_carry_split.py: shards in manifest order into folders under --max-mb (one shard
+    may stand alone above it), the manifest in the last folder, nothing left behind."""
+    import json
+    import sys
+
+    src = tmp_path / "mp_carry"
+    src.mkdir()
+    sizes = [400_000, 400_000, 300_000, 900_000, 100_000]
+    shards = []
+    for i, b in enumerate(sizes):
+        (src / f"shard_{i:05d}.h5").write_bytes(b"x" * b)
+        shards.append({"file": f"shard_{i:05d}.h5"})
+    (src / "manifest.json").write_text(json.dumps({"shards": shards}))
+    script = AWK.parent / "mp_carry_split.py"
+    subprocess.run([sys.executable, str(script), str(src), "--max-mb", "1"], check=True,
+                   capture_output=True)  # fmt: skip
+    got = {p.name: sorted(f.name for f in p.iterdir()) for p in sorted(tmp_path.iterdir())}
+    assert got == {
+        "mp_carry1": ["shard_00000.h5", "shard_00001.h5"],
+        "mp_carry2": ["shard_00002.h5"],
+        "mp_carry3": ["manifest.json", "shard_00003.h5", "shard_00004.h5"],
+    }

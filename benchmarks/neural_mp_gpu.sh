@@ -4,9 +4,10 @@
 #       that GPU jobs of the same call keep their host threads; resumable
 #   bash benchmarks/neural_mp_gpu.sh train SECONDS               `genjax train-mp` on it
 #       (thesis sizes, `--train.max_seconds`), then export; resumable
-#   bash benchmarks/neural_mp_gpu.sh eval SECONDS PROBLEMS [LIMIT] `genjax mp-eval` of the base
-#       policy and of policy + TTO (100 x 100 rollouts), two processes at once, on the held-out
-#       problem JSON (.xz ok); reports are rewritten after every problem
+#   bash benchmarks/neural_mp_gpu.sh eval SECONDS PROBLEMS [LIMIT] [N]  `genjax mp-eval` of the
+#       base policy and of policy + TTO (100 x 100 rollouts), N processes each (3), all at once,
+#       on the held-out problem JSON (.xz ok); reports are rewritten after every problem and a
+#       later eval call resumes them
 #   bash benchmarks/neural_mp_gpu.sh stash 0                     only gather carried data (below)
 # Carried data: shards made elsewhere with the same dataset key (`genjax datagen neural-mp
 # --seed 0 --shard-size 4`, e.g. on a CPU between sessions) travel in the git-ignored
@@ -59,20 +60,28 @@ datagen)
 train)
   resume=""; [ -d $R/checkpoints ] && resume="--resume"
   timeout $(( SECS + 120 )) python3 -m genjax.cli train-mp --data $D --out $R $resume \
-    --train.max_seconds $SECS --train.checkpoint_every 2000 2>&1 \
+    --train.max_seconds $SECS --train.checkpoint_every 2000 --train.buffer_shards 100000 2>&1 \
     | grep -v -i "warn" | tr '\r' '\n' | tail -c 20000 > $M/mp_train.log
   tail -5 $M/mp_train.log
   cp $R/config.json $R/metrics.jsonl $R/eval.json $M/ 2>/dev/null
   ;;
 eval)
-  P=${3:?"problem JSON"}; LIMIT=${4:+--limit $4}
+  # N processes per planner (`--shard K/N`, 3 by default), base and TTO at once on the one
+  # GPU (their planning times are shared-GPU times); `--resume`: a later call continues
+  P=${3:?"problem JSON"}; LIMIT=${4:+--limit $4}; N=${5:-3}
   case $P in *.xz) xz -dc $P > /tmp/problems.json; P=/tmp/problems.json ;; esac
   PIDS=()
-  for kind in neural-mp-base neural-mp; do  # both at once (one GPU): planning times are shared-GPU
-    ( timeout $SECS python3 -m genjax.cli mp-eval --problems $P --planner $kind:$R/export --budget 10 \
-      --out $M/mp_eval_$kind.json $LIMIT 2>&1 | grep -v -i warn | tail -3 ) &
-    PIDS+=($!)
+  for kind in neural-mp-base neural-mp; do
+    for k in $(seq 0 $(( N - 1 ))); do
+      ( timeout $SECS python3 -m genjax.cli mp-eval --problems $P --planner $kind:$R/export \
+        --budget 10 --out $M/mp_eval_${kind}_$k.json --shard $k/$N --resume $LIMIT 2>&1 \
+        | grep -v -i warn | tail -2 ) &
+      PIDS+=($!)
+    done
   done
   wait "${PIDS[@]}"
+  for kind in neural-mp-base neural-mp; do
+    python3 benchmarks/mp_eval_report.py "$kind=$(ls $M/mp_eval_${kind}_*.json | paste -sd,)"
+  done
   ;;
 esac

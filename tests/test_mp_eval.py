@@ -105,6 +105,38 @@ def test_run_evaluation_report(scene, tmp_path):
     assert all(r["budget_seen"] == 2.0 and r["within_budget"] for r in rep["problems"])
 
 
+def test_run_evaluation_resumes_from_done(scene, tmp_path):
+    # An interrupted report's results are kept and their problems not planned again.
+    problem, _, _ = scene
+    paths = {"a": np.stack([HOME, _q(0.5)]), "b": np.stack([HOME, _q(-1.0), _q(0.5)]), "c": None}
+    problems = [Problem(n, problem.start, problem.goal, problem.obstacles, None) for n in paths]
+    seen = []
+    planner = lambda p, budget: seen.append(p.name) or (paths[p.name], {})
+    cfg = EvalConfig(warmup=False)
+    first = run_evaluation(problems[:2], planner, 2.0, cfg, None, "fixed")
+    stale = {"name": "gone", "success": True, "planning_time_s": 0.0}  # not in this file
+    rep = run_evaluation(problems, planner, 2.0, cfg, None, "fixed", done=first["problems"] + [stale])
+    assert seen == ["a", "b", "c"]
+    assert [r["name"] for r in rep["problems"]] == ["a", "b", "c"]
+    assert rep["aggregate"]["num_problems"] == 3
+    assert rep["aggregate"]["success_rate"] == pytest.approx(1 / 3)
+
+
+def test_cli_shard_and_resume_errors(tmp_path, capsys):
+    from genjax.cli import main
+
+    pf = tmp_path / "p.json"
+    write_problems(pf, [Problem("x", tuple(HOME), tuple(_q(0.5)), (), None)])
+    out = tmp_path / "r.json"
+    base = ["mp-eval", "--problems", str(pf), "--planner", "ompl:RRTConnect", "--out", str(out)]
+    assert main(base + ["--shard", "4/4"]) == 2 and "shard" in capsys.readouterr().err
+    assert main(base + ["--shard", "a/b"]) == 2 and "shard" in capsys.readouterr().err
+    out.write_text(json.dumps({"planner": "ompl:BITstar", "budget_s": 10.0, "problems": []}))
+    assert main(base + ["--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "out:" in err and "ompl:BITstar" in err
+
+
 def test_cli_errors_and_help(tmp_path, capsys):
     from genjax.cli import main
 

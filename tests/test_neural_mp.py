@@ -3,6 +3,7 @@ checkpoint resume and export round trip (small widths)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -181,6 +182,22 @@ def _train_cfg(cfg, steps, **kw):
         steps_per_block=1000,
         **kw,
     )
+
+
+def test_window_stream_reads_a_whole_dataset_buffer_once(tiny):
+    cfg, _ = tiny
+    shards = [_synthetic_shard(16, i, 64) for i in range(3)]
+    loads = []
+    src = ShardSource(loader=lambda i: loads.append(i) or shards[i], num_shards=3)
+    tc = dataclasses.replace(_train_cfg(cfg, 10, buffer_shards=8), steps_per_block=2)
+    stream = WindowStream(src, tc)
+    batches = [stream.batch(s) for s in range(7)]  # four blocks
+    assert sorted(loads) == [0, 1, 2]
+    resumed = WindowStream(ShardSource(shards), tc)  # starts in block 2: the same batches
+    for s in (5, 6, 0):
+        for k, v in resumed.batch(s).items():
+            np.testing.assert_array_equal(batches[s][k], v)
+    assert len({tuple(b["g"][0]) for b in batches}) > 1
 
 
 def test_window_stream_is_deterministic_and_split(tiny):

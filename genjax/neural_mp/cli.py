@@ -186,6 +186,33 @@ def _train(args, cfg) -> int:
     return 0
 
 
+def _parse_shard(text: str) -> tuple[int, int]:
+    try:
+        k, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise ConfigError(f"shard: expected K/N (e.g. 0/4), got {text!r}") from None
+    if not 0 <= k < n:
+        raise ConfigError(f"shard: need 0 <= K < N, got {text!r}")
+    return k, n
+
+
+def _resumable(out: str, planner: str, budget: float) -> list[dict]:
+    """The per-problem results of an earlier report at `out` (none when it is absent)."""
+    if not os.path.exists(out):
+        return []
+    try:
+        with open(out) as f:
+            old = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"out: cannot resume from {out}: {e}") from None
+    if old.get("planner") != planner or old.get("budget_s") != budget:
+        raise ConfigError(
+            f"out: {out} holds planner {old.get('planner')!r} at budget {old.get('budget_s')} s, "
+            f"not {planner!r} at {budget} s"
+        )
+    return list(old.get("problems", []))
+
+
 def eval_main(argv: list[str]) -> int:
     from genjax.neural_mp.evaluate import EvalConfig
     from genjax.neural_mp.rollout import TTOConfig
@@ -205,6 +232,17 @@ def eval_main(argv: list[str]) -> int:
         "--out", required=False, help="report JSON (rewritten atomically after every problem)"
     )
     p.add_argument("--limit", type=int, default=None, help="evaluate the first N problems only")
+    p.add_argument(
+        "--shard",
+        default=None,
+        help="K/N: evaluate every N-th problem from the K-th (0-based; after --limit), so "
+        "N processes share a problem file",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the results already in --out (same planner and budget) and evaluate the rest",
+    )
     if "-h" in argv or "--help" in argv:
         p.epilog = (
             _fields("evaluation config", EvalConfig, "eval")
@@ -228,6 +266,10 @@ def eval_main(argv: list[str]) -> int:
         cfg = apply_overrides(EvalConfig(), over["eval"])
         tto = apply_overrides(TTOConfig(), over["tto"])
         problems = load_problems(args.problems)[: args.limit]
+        if args.shard is not None:
+            k, n = _parse_shard(args.shard)
+            problems = problems[k::n]
+        done = _resumable(args.out, args.planner, args.budget) if args.resume else []
         base_dir = os.path.dirname(os.path.abspath(args.problems))
         planner = make_planner(args.planner, cfg, base_dir, tto)
     except (ConfigError, ValueError, FileNotFoundError) as e:
@@ -243,7 +285,7 @@ def eval_main(argv: list[str]) -> int:
         )
 
     report = run_evaluation(
-        problems, planner, args.budget, cfg, args.out, args.planner, base_dir, progress
+        problems, planner, args.budget, cfg, args.out, args.planner, base_dir, progress, done
     )
     report["tto"] = dataclasses.asdict(tto)
     write_json(args.out, report, indent=1)

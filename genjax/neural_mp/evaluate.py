@@ -274,12 +274,17 @@ def run_evaluation(
     planner_name: str = "",
     base_dir: str | Path | None = None,
     progress: Callable[[int, dict], None] | None = None,
+    done: Sequence[dict] = (),
 ) -> dict:
-    """Plans and scores every problem; returns (and writes to `out`) the report."""
+    """Plans and scores every problem; returns (and writes to `out`) the report. `done`:
+    results of an interrupted run of the same problems (kept; their problems are skipped)."""
     cfg = validate(cfg or EvalConfig())
     tcp = _TCP()
     checkers: dict[str, MjChecker] = {}
-    results: list[dict] = []
+    names = {p.name for p in problems}
+    results: list[dict] = [dict(r) for r in done if r.get("name") in names]
+    skip = {r["name"] for r in results}
+    problems = [p for p in problems if p.name not in skip]
     report = {
         "planner": planner_name,
         "budget_s": budget,
@@ -287,9 +292,10 @@ def run_evaluation(
         "problems": results,
         "aggregate": {},
     }
+    report["aggregate"] = aggregate(results)
     if cfg.warmup and problems:
         planner(problems[0], budget)
-    for i, p in enumerate(problems):
+    for i, p in enumerate(problems, start=len(results)):
         t0 = time.perf_counter()
         try:
             path, info = planner(p, budget)

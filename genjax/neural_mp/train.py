@@ -62,7 +62,13 @@ class TrainConfig:
     log_every: int = field(100, doc="steps between training-metric records", low=1)
     checkpoint_every: int = field(5000, doc="steps between checkpoints", low=1)
     keep_checkpoints: int = field(3, doc="checkpoints kept", low=1)
-    buffer_shards: int = field(4, doc="shards held in memory at once (streaming buffer)", low=1)
+    buffer_shards: int = field(
+        64,
+        doc="shards held in memory at once (streaming buffer; about 50 KB per trajectory): "
+        "the batches of a block mix only these shards' scenes; one that holds every shard "
+        "is read once",
+        low=1,
+    )
     steps_per_block: int = field(2000, doc="gradient steps drawn from one shard buffer", low=1)
     robot_points: str = field(
         "mesh",
@@ -206,6 +212,7 @@ class WindowStream:
             raise ConfigError("data: no shards")
         self.source, self.cfg, self.holdout = source, cfg, holdout
         self._block = None
+        self._cache: dict[int, tuple[dict, np.ndarray]] = {}
         self._rows: list[tuple[dict, np.ndarray]] = []
 
     def _shards_of_block(self, b: int) -> list[int]:
@@ -220,12 +227,15 @@ class WindowStream:
     def _load_block(self, b: int) -> None:
         if self._block == b:
             return
-        self._rows = []
-        for i in self._shards_of_block(b):
-            shard = self.source.load(i)
-            keep = _is_holdout(shard, self.cfg.holdout_fraction) == self.holdout
-            if keep.any():
-                self._rows.append((shard, np.flatnonzero(keep)))
+        shards = self._shards_of_block(b)
+        if sorted(shards) != sorted(self._cache):  # a buffer of every shard is read once
+            self._cache = {}
+            for i in shards:
+                shard = self.source.load(i)
+                keep = _is_holdout(shard, self.cfg.holdout_fraction) == self.holdout
+                self._cache[i] = (shard, np.flatnonzero(keep))
+        # in the block's order, as if reread: a resumed stream draws the same batches
+        self._rows = [self._cache[i] for i in shards if len(self._cache[i][1])]
         self._block = b
         if not self._rows:
             raise ConfigError(

@@ -22,7 +22,7 @@ export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
 STAGE=${1:?"stage: datagen|train|eval"}; SECS=${2:?"seconds"}
 D=/tmp/mpdata; R=/tmp/mprun; M=/tmp/mpout
 mkdir -p $M
-bundle() { tar -cf $OUT/mp.tar.part -C $M . 2>/dev/null && mv $OUT/mp.tar.part $OUT/mp.tar; }
+bundle() { tar -cf $OUT/mp.tar.$$ -C $M . 2>/dev/null && mv $OUT/mp.tar.$$ $OUT/mp.tar; }
 ( while sleep 20; do bundle; done ) &
 BUNDLER=$!
 trap 'kill $BUNDLER 2>/dev/null; bundle' EXIT

@@ -246,3 +246,39 @@ def test_mp_carry_split_moves_every_shard_into_carry_sized_folders(tmp_path):
         "mp_carry2": ["shard_00002.h5"],
         "mp_carry3": ["manifest.json", "shard_00003.h5", "shard_00004.h5"],
     }
+
+
+def test_mp_eval_report_merges_parts_once_by_problem_type(tmp_path):
+    """mp_eval_report.py: the `--shard` parts of one planner merge (a problem in two parts
+    counts once), broken down by the name's type suffix; another planner's part is refused."""
+    import json
+
+    mod = _load("mp_eval_report")
+    assert [mod.problem_type(n) for n in ("u0_0000_free_inhand", "u1_0002_tight", "x")] == [
+        "free_inhand",
+        "tight",
+        "other",
+    ]
+
+    def row(name, success):
+        return {"name": name, "success": success, "collision": not success, "planning_time_s": 1.0}
+
+    parts = [
+        [row("u0_0000_free", True), row("u0_0001_tight_inhand", False)],
+        [row("u0_0002_free", False), row("u0_0000_free", False)],  # a repeat: the first counts
+    ]
+    paths = []
+    for i, rows in enumerate(parts):
+        p = tmp_path / f"r{i}.json"
+        p.write_text(json.dumps({"planner": "ompl:X", "budget_s": 1.0, "problems": rows}))
+        paths.append(str(p))
+    m = mod.merge(paths)
+    assert m["aggregate"]["num_problems"] == 3 and m["num_parts"] == 2
+    assert m["by_type"]["free"] == {
+        "n": 2, "success_rate": 0.5, "collision_rate": 0.5, "reached_goal_rate": 0.0
+    }  # fmt: skip
+    assert m["by_type"]["tight_inhand"]["success_rate"] == 0.0 and "tto" not in m
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"planner": "ompl:Y", "budget_s": 1.0, "problems": []}))
+    with pytest.raises(SystemExit, match="planner"):
+        mod.merge(paths + [str(other)])

@@ -219,9 +219,16 @@ def test_window_stream_is_deterministic_and_split(tiny):
 def test_nll_drops_on_tiny_dataset(tiny):
     cfg, _ = tiny
     src = ShardSource([_synthetic_shard(48, i, 64) for i in range(2)])
-    res = train(_train_cfg(cfg, 60), src)
+    kept = []
+    best_fn = lambda step, params, nll: kept.append((step, nll, jax.tree.leaves(params)[0].shape))
+    res = train(dataclasses.replace(_train_cfg(cfg, 60), eval_every=20), src, best_fn=best_fn)
     start_nll, end_nll = res.history[0]["train/nll"], res.history[-1]["train/nll"]
     assert [h["step"] for h in res.history] == [10, 20, 30, 40, 50, 60]
+    # Every held-out evaluation that beats the best so far is handed on; the result names the best.
+    evals = [(h["step"], h["eval/nll"]) for h in res.history if "eval/nll" in h]
+    assert [s for s, _ in evals] == [20, 40, 60] and kept[0][0] == 20
+    assert all(b[1] < a[1] for a, b in zip(kept, kept[1:], strict=False))
+    assert res.best == {"step": min(evals, key=lambda e: e[1])[0], "eval/nll": min(n for _, n in evals)}
     # Scaled units (delta_q / 0.1): the untrained GMM sits near 4 nats; the 2-step history
     # makes the constant-velocity data predictable (measured: ~3.2 over steps 1-10 -> ~-3).
     assert end_nll < start_nll - 4.0, (start_nll, end_nll)
@@ -369,6 +376,13 @@ def test_cli_train_resume_export_eval_on_shards(tmp_path):
     assert (run / "export" / "weights.safetensors").exists() and list(
         (run / "tensorboard").iterdir()
     )
+    # The export is the best held-out evaluation's (kept in best/ across the resume); the
+    # last step's is in export_last/.
+    meta = json.loads((run / "export" / "policy.json").read_text())["metadata"]
+    best = json.loads((run / "eval.json").read_text())["best"]
+    assert meta["selected"] == "best held-out NLL" and meta["steps"] == best["step"] in (4, 6)
+    assert meta["last_step"] == 6 and (run / "export_last" / "policy_step.jaxexport").exists()
+    assert not (run / "best" / "policy_step.jaxexport").exists()
     pf = tmp_path / "problems.json"
     home = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
     write_problems(pf, [Problem("p", home, tuple(np.add(home, 0.2)), (box,), None)])

@@ -134,7 +134,7 @@ def train_main(argv: list[str]) -> int:
 def _train(args, cfg) -> int:
     import jax
 
-    from genjax.neural_mp.export import export_policy
+    from genjax.neural_mp.export import export_policy, load_policy
     from genjax.neural_mp.train import ShardSource, train
 
     os.makedirs(args.out, exist_ok=True)
@@ -162,6 +162,13 @@ def _train(args, cfg) -> int:
         file=sys.stderr,
         flush=True,
     )
+    best_dir = os.path.join(args.out, "best")
+    best = _resumed_best(best_dir, source.num_shards) if args.resume else None
+
+    def keep_best(step, params, nll):  # weights only: a full export lowers the step (slow)
+        meta = {"step": step, "eval/nll": nll, "num_shards": source.num_shards}
+        export_policy(best_dir, params, cfg.model, cfg.robot_points, meta, with_step=False)
+
     log = _Logger(args.out, args.resume)
     try:
         result = train(
@@ -170,20 +177,56 @@ def _train(args, cfg) -> int:
             progress_fn=log,
             resume=args.resume,
             checkpoint_dir=os.path.abspath(os.path.join(args.out, "checkpoints")),
+            best_fn=keep_best if cfg.export_best else None,
+            best=best,
         )
     finally:
         log.close()
-    write_json(os.path.join(args.out, "eval.json"), result.metrics)
+    best = result.best if cfg.export_best and os.path.isdir(best_dir) else None
+    write_json(os.path.join(args.out, "eval.json"), {**result.metrics, "best": best})
     if not args.no_export:
+        last = {"train": to_dict(cfg), "steps": result.metrics["step"]}
+        if best is None:
+            params, meta = result.params, {**last, "selected": "last"}
+        else:
+            params = load_policy(best_dir)[0]
+            meta = {**last, "steps": best["step"], "selected": "best held-out NLL",
+                    "eval/nll": best["eval/nll"], "last_step": result.metrics["step"]}  # fmt: skip
+            export_policy(
+                os.path.join(args.out, "export_last"),
+                result.params,
+                cfg.model,
+                cfg.robot_points,
+                metadata={**last, "selected": "last"},
+            )
         path = export_policy(
-            os.path.join(args.out, "export"),
-            result.params,
-            cfg.model,
-            cfg.robot_points,
-            metadata={"train": to_dict(cfg), "steps": result.metrics["step"]},
+            os.path.join(args.out, "export"), params, cfg.model, cfg.robot_points, metadata=meta
         )
-        print(f"[train-mp] exported policy to {path}", file=sys.stderr, flush=True)
+        print(
+            f"[train-mp] exported policy ({meta['selected']}, step {meta['steps']}) to {path}",
+            file=sys.stderr,
+            flush=True,
+        )
     return 0
+
+
+def _resumed_best(best_dir: str, num_shards: int) -> dict | None:
+    """The best evaluation kept by the run being resumed, if it scored the same held-out set
+    (the held-out batches come from the data: a grown dataset restarts the selection)."""
+    path = os.path.join(best_dir, "policy.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        meta = json.load(f).get("metadata", {})
+    if meta.get("num_shards") != num_shards:
+        print(
+            f"[train-mp] the data has {num_shards} shards, the kept best policy was scored on "
+            f"{meta.get('num_shards')}: the best held-out selection restarts",
+            file=sys.stderr,
+            flush=True,
+        )
+        return None
+    return {"step": int(meta["step"]), "eval/nll": float(meta["eval/nll"])}
 
 
 def _parse_shard(text: str) -> tuple[int, int]:

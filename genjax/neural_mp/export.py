@@ -68,8 +68,10 @@ def export_policy(
     robot_points: str,
     metadata: dict | None = None,
     platforms: tuple[str, ...] = ("cpu", "cuda"),
+    with_step: bool = True,
 ) -> str:
-    """Writes the export directory (files replaced atomically); returns its path."""
+    """Writes the export directory (files replaced atomically); returns its path.
+    `with_step=False`: weights and policy.json only (no `jax.export` of the step; fast)."""
     from safetensors.numpy import save
 
     os.makedirs(out_dir, exist_ok=True)
@@ -84,7 +86,7 @@ def export_policy(
     )
     fn = jax.jit(policy_step_fn(params, cfg))
     blob, used = None, []
-    for plats in (tuple(platforms), ("cpu",)):
+    for plats in (tuple(platforms), ("cpu",)) if with_step else ():
         try:
             blob, used = jax.export.export(fn, platforms=plats)(*specs).serialize(), list(plats)
             break

@@ -75,6 +75,11 @@ class TrainConfig:
         doc="robot point sampler: mesh (data engine) or spheres (sphere model)",
         choices=SAMPLERS,
     )
+    export_best: bool = field(
+        True,
+        doc="export the parameters of the evaluation with the lowest held-out NLL (kept in "
+        "OUT/best/ as the run goes) instead of the last step's (then in OUT/export_last/)",
+    )
     seed: int = field(0, doc="PRNG seed (data order, initialisation, point sampling)")
 
 
@@ -313,6 +318,11 @@ class TrainResult(NamedTuple):
     params: Any
     metrics: dict[str, float]
     history: list[dict]
+    best: dict | None = None  # {"step", "eval/nll"} of the lowest held-out NLL, if any
+
+
+#: Called with (step, params, held-out NLL) whenever an evaluation beats the best so far.
+BestFn = Callable[[int, Any, float], None]
 
 
 def _to_device(batch: dict) -> dict:
@@ -326,8 +336,12 @@ def train(
     checkpoint_dir: str | None = None,
     resume: bool = False,
     sampler=None,
+    best_fn: BestFn | None = None,
+    best: dict | None = None,
 ) -> TrainResult:
-    """Trains from `source`; checkpoints to `checkpoint_dir` (resumed from when `resume`)."""
+    """Trains from `source`; checkpoints to `checkpoint_dir` (resumed from when `resume`).
+    `best`: the best evaluation of the run being resumed ({"step", "eval/nll"}, on the same
+    held-out set); `best_fn` sees every evaluation that improves on it."""
     cfg = validate(cfg)
     sampler = sampler or make_robot_sampler(cfg.robot_points, cfg.model.num_robot_points)
     optimizer = make_optimizer(cfg)
@@ -386,6 +400,13 @@ def train(
             metrics["time/samples_per_s"] = n_log * cfg.batch_size / max(dt, 1e-9)
             if done % cfg.eval_every == 0 or last:
                 metrics.update(evaluate(state.params))
+                nll = metrics.get("eval/nll")
+                if nll is not None and np.isfinite(nll) and (
+                    best is None or nll < best["eval/nll"]
+                ):
+                    best = {"step": done, "eval/nll": nll}
+                    if best_fn is not None:
+                        best_fn(done, state.params, nll)
             history.append({"step": done, **metrics})
             if progress_fn is not None:
                 progress_fn(done, metrics)
@@ -398,7 +419,7 @@ def train(
         ckpt.close()
     if not metrics:
         metrics = evaluate(state.params)
-    return TrainResult(state.params, {**metrics, "step": done}, history)
+    return TrainResult(state.params, {**metrics, "step": done}, history, best)
 
 
 def restore_params(checkpoint_dir: str, cfg: TrainConfig, step: int | None = None):

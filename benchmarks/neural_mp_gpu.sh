@@ -16,7 +16,8 @@
 # start /tmp/mpdata from it once every shard its manifest lists is there (datagen resumes it).
 # Data in /tmp/mpdata, run in /tmp/mprun; logs, summaries and reports of every stage so far
 # collect in /tmp/mpout and return as ONE file, $OUT/mp.tar, refreshed every 20 s (a call
-# brings back at most 8 files).
+# brings back at most 8 files). A call's end kills every process it started: a stage put in the
+# background of another must end first (datagen SECONDS < the foreground's); train logs append.
 source benchmarks/gpu_setup.sh
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
 STAGE=${1:?"stage: datagen|train|eval"}; SECS=${2:?"seconds"}
@@ -61,7 +62,7 @@ train)
   resume=""; [ -d $R/checkpoints ] && resume="--resume"
   timeout $(( SECS + 120 )) python3 -m genjax.cli train-mp --data $D --out $R $resume \
     --train.max_seconds $SECS --train.checkpoint_every 2000 --train.buffer_shards 100000 2>&1 \
-    | grep -v -i "warn" | tr '\r' '\n' | tail -c 20000 > $M/mp_train.log
+    | grep -v -i "warn" | tr '\r' '\n' | tail -c 20000 >> $M/mp_train.log
   tail -5 $M/mp_train.log
   cp $R/config.json $R/metrics.jsonl $R/eval.json $M/ 2>/dev/null
   ;;

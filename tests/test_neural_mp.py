@@ -13,7 +13,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from genjax.nets.gmm import GMMParams, gmm_log_prob, gmm_mode_mean, gmm_sample
+from genjax.nets.gmm import (
+    GMMParams,
+    gmm_log_prob,
+    gmm_mode_mean,
+    gmm_sample,
+    gmm_sampled_mode_mean,
+)
 from genjax.neural_mp.model import NeuralMP, PolicyConfig, count_params, init_params, small_config
 from genjax.neural_mp.rollout import select_best
 from genjax.neural_mp.spheres import RobotSDF
@@ -53,6 +59,9 @@ def test_gmm_one_mode_golden_and_sampling():
     s = np.asarray(gmm_sample(GMMParams(*pb), jax.random.PRNGKey(0)))[:, 0]
     assert abs(np.mean(s < 0) - 0.8) < 0.02
     assert float(gmm_mode_mean(p)[0]) == -5.0
+    # robomimic's low-noise evaluation: a mode drawn by weight, its mean exactly (no noise).
+    m = np.asarray(gmm_sampled_mode_mean(GMMParams(*pb), jax.random.PRNGKey(1)))[:, 0]
+    assert set(np.unique(m)) == {-5.0, 5.0} and abs(np.mean(m < 0) - 0.8) < 0.02
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,14 @@
 A rollout repeats, for at most `max_steps` steps: sample robot points at q (fresh points
 every step), build the cloud [robot, obstacles (fixed, from the initial scene), goal
 robot], run the policy window (previous and current step), draw delta_q from the GMM
-(`stochastic`, dropout on as in the thesis) or take the top mode's mean, and set
+(`stochastic`, dropout on as in the thesis) or, dropout off, take the mean of a mode drawn
+from the mixture weights (robomimic's low-noise evaluation) or of the top mode, and set
 q <- clip(q + delta_q, joint limits). A rollout stops (q frozen) once ||q - g||_2 < 0.1
 rad. All N rollouts run together (`lax.scan` over steps, batch N inside), each step also
 counting obstacle points with robot SDF < epsilon (`spheres.RobotSDF`, plus the in-hand
 cuboid). TTO keeps the rollouts that reached the goal and picks the one with the fewest
 such points summed along its path (first on ties); when none reached the goal, the one
-ending nearest to it. The base policy is the same code with N = 1, deterministic.
+ending nearest to it. The base policy is the same code with N = 1, not stochastic.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs_mjx.core.config import field, validate
-from genjax.nets.gmm import gmm_mode_mean, gmm_sample
+from genjax.nets.gmm import gmm_mode_mean, gmm_sample, gmm_sampled_mode_mean
 from genjax.neural_mp.model import NeuralMP, PolicyConfig, assemble_cloud
 from genjax.neural_mp.points import robot_points
 from genjax.neural_mp.spheres import RobotSDF
@@ -42,7 +43,14 @@ class TTOConfig:
         0.01, doc="obstacle points with robot SDF below this count as collisions (m)", low=0.0
     )
     stochastic: bool = field(
-        True, doc="sample the GMM with dropout on (TTO); false: top-mode mean, no dropout"
+        True, doc="sample the GMM with dropout on (TTO); false: see `deterministic_mode`"
+    )
+    deterministic_mode: str = field(
+        "sample",
+        doc="when not stochastic (dropout off): 'sample' takes the mean of a mode drawn from "
+        "the mixture weights (robomimic's low-noise evaluation, as Neural MP's base policy), "
+        "'top' the most likely mode's mean",
+        choices=("sample", "top"),
     )
     clip_to_limits: bool = field(True, doc="clip every waypoint to the joint limits")
     snap_to_goal: bool = field(True, doc="append the goal itself to a path that reached the goal")
@@ -109,7 +117,12 @@ def rollouts(
         emb = model.apply(params, xyz, q, g, det, method=NeuralMP.encode, rngs=rngs)
         first = jnp.full((n,), t == 0)
         gmm = model.apply(params, prev_emb, emb, first, det, method=NeuralMP.decode_step, rngs=rngs)
-        dq = gmm_mode_mean(gmm) if det else gmm_sample(gmm, k_act)
+        if not det:
+            dq = gmm_sample(gmm, k_act)
+        elif cfg.deterministic_mode == "sample":
+            dq = gmm_sampled_mode_mean(gmm, k_act)
+        else:
+            dq = gmm_mode_mean(gmm)
         q_new = q + dq * model_cfg.delta_scale
         if cfg.clip_to_limits:
             q_new = jnp.clip(q_new, lo, hi)

@@ -14,18 +14,9 @@ import json
 
 import numpy as np
 
+from envs_mjx.assets.scenes.problems import PROBLEM_TYPES, type_from_name
 from genjax.atomic import write_json
 from genjax.neural_mp.evaluate import aggregate
-
-TYPES = ("free_inhand", "tight_inhand", "free", "tight")
-
-
-def problem_type(name: str) -> str:
-    """A generated problem's type from its name (`unit3_0001_tight_inhand` -> tight_inhand)."""
-    for t in TYPES:  # the in-hand suffixes first: `free` also ends `free_inhand`'s stem
-        if name.endswith("_" + t):
-            return t
-    return "other"
 
 
 def merge(paths: list[str]) -> dict:
@@ -42,8 +33,8 @@ def merge(paths: list[str]) -> dict:
                 seen.add(r["name"])
                 results.append(r)
     by_type = {}
-    for t in (*TYPES, "other"):
-        rs = [r for r in results if problem_type(r["name"]) == t]
+    for t in (*PROBLEM_TYPES, "other"):
+        rs = [r for r in results if type_from_name(r["name"]) == t]
         if rs:
             a = aggregate(rs)
             by_type[t] = {

@@ -254,7 +254,7 @@ def test_mp_eval_report_merges_parts_once_by_problem_type(tmp_path):
     import json
 
     mod = _load("mp_eval_report")
-    assert [mod.problem_type(n) for n in ("u0_0000_free_inhand", "u1_0002_tight", "x")] == [
+    assert [mod.type_from_name(n) for n in ("u0_0000_free_inhand", "u1_0002_tight", "x")] == [
         "free_inhand",
         "tight",
         "other",

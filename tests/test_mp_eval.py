@@ -137,6 +137,27 @@ def test_cli_shard_and_resume_errors(tmp_path, capsys):
     assert "out:" in err and "ompl:BITstar" in err
 
 
+def test_cli_shard_and_resume_keep_done_problems(tmp_path):
+    # `--shard 1/2` takes problems 1 and 3 of four; with `--resume` and both already in the
+    # report nothing is planned, and the kept results of this shard (not p0's) make the
+    # new report.
+    from genjax.cli import main
+
+    pf = tmp_path / "p.json"
+    write_problems(pf, [Problem(f"p{i}", tuple(HOME), tuple(_q(0.5)), (), None) for i in range(4)])
+    out = tmp_path / "r.json"
+    done = [
+        {"name": f"p{i}", "success": i == 1, "collision": False, "planning_time_s": 0.5}
+        for i in (0, 1, 3)
+    ]
+    out.write_text(json.dumps({"planner": "ompl:RRTConnect", "budget_s": 2.0, "problems": done}))
+    argv = ["mp-eval", "--problems", str(pf), "--planner", "ompl:RRTConnect", "--budget", "2"]
+    assert main(argv + ["--out", str(out), "--shard", "1/2", "--resume"]) == 0
+    rep = json.loads(out.read_text())
+    assert [r["name"] for r in rep["problems"]] == ["p1", "p3"]
+    assert rep["aggregate"]["num_problems"] == 2 and rep["aggregate"]["success_rate"] == 0.5
+
+
 def test_cli_errors_and_help(tmp_path, capsys):
     from genjax.cli import main
 

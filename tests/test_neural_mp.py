@@ -435,3 +435,47 @@ def test_policy_side_imports_without_ompl():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "lazy-ok" in out.stdout
+
+
+def test_base_rollout_draws_its_mode_by_weight(tiny):
+    # A GMM that ignores its input: mode 0 steps +0.02 rad on joint 0 (weight 0.3), the
+    # others -0.02 (0.7 together). The base rollout (not stochastic, deterministic_mode
+    # "sample", the default) takes exactly one mode's mean per step, drawn by weight, so
+    # both signs occur; "top" would take mode 0 (the heaviest single mode) every step.
+    from genjax.neural_mp.rollout import NeuralMPPlanner, TTOConfig
+
+    cfg, params = tiny
+    params = jax.tree.map(lambda x: x, params)  # a copy: the fixture is shared
+    gmm = params["params"]["gmm"]
+    k = cfg.num_modes
+    step = np.zeros((k, 7), np.float32)
+    step[:, 0] = -0.02 / cfg.delta_scale
+    step[0, 0] = 0.02 / cfg.delta_scale
+    w = np.full(k, 0.7 / (k - 1))
+    w[0] = 0.3
+    zero = lambda name: jnp.zeros_like(gmm[name]["kernel"])
+    gmm["means"] = {"kernel": zero("means"), "bias": jnp.asarray(step.ravel())}
+    gmm["logits"] = {"kernel": zero("logits"), "bias": jnp.asarray(np.log(w), jnp.float32)}
+    tto = TTOConfig(num_rollouts=1, stochastic=False, max_steps=40, goal_tolerance=0.0)
+    planner = NeuralMPPlanner(params, cfg, tto, robot_points_kind="spheres")
+    home = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785], np.float32)
+    obstacles = np.full((cfg.num_obstacle_points, 3), 2.0, np.float32)
+    qs = np.asarray(planner.run(home, home + 0.5, obstacles, seed=3).qs[0])
+    dq = np.diff(qs[:, 0])
+    np.testing.assert_allclose(np.abs(dq), 0.02, atol=1e-5)  # a mode's mean, no noise
+    assert 0.1 < np.mean(dq > 0) < 0.55  # weight 0.3 over 40 draws
+
+
+def test_resumed_best_restarts_when_the_data_grew(tmp_path, capsys):
+    # The kept best (OUT/best/policy.json metadata) is resumed only on the data it was
+    # scored on: the held-out batches come from the shards, so a grown dataset restarts it.
+    from genjax.neural_mp.cli import _resumed_best
+
+    best = tmp_path / "best"
+    assert _resumed_best(str(best), 3) is None  # none kept yet
+    best.mkdir()
+    meta = {"metadata": {"step": 15000, "eval/nll": -3.98, "num_shards": 3}}
+    (best / "policy.json").write_text(json.dumps(meta))
+    assert _resumed_best(str(best), 3) == {"step": 15000, "eval/nll": -3.98}
+    assert _resumed_best(str(best), 5) is None
+    assert "restarts" in capsys.readouterr().err

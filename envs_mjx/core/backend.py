@@ -31,7 +31,6 @@ def put_model(m: mujoco.MjModel, impl: str, warp_graph_mode: str = "auto") -> mj
     return mjx.put_model(m, impl=impl, graph_mode=_mode(warp_graph_mode))
 
 
-
 class DataMaker:
     """A fresh `mjx.Data` for one world of a batch: call it inside the traced reset. MJX-jax:
     one Data made here and reused (a jit constant). MuJoCo Warp: made at each call from the
@@ -50,6 +49,7 @@ class DataMaker:
         if self.data0 is not None:
             return self.data0
         return mjx.make_data(self.m, impl=self.impl, **self.kwargs)
+
 
 def _check(warp_graph_mode: str) -> None:
     if warp_graph_mode not in WARP_GRAPH_MODES:

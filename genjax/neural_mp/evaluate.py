@@ -290,9 +290,8 @@ def run_evaluation(
         "budget_s": budget,
         "config": to_dict(cfg),
         "problems": results,
-        "aggregate": {},
+        "aggregate": aggregate(results),
     }
-    report["aggregate"] = aggregate(results)
     if cfg.warmup and problems:
         planner(problems[0], budget)
     for i, p in enumerate(problems, start=len(results)):

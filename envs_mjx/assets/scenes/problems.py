@@ -593,6 +593,18 @@ def problem_type(p: Problem) -> str:
     return ("tight" if "_tight" in p.name else "free") + ("_inhand" if p.in_hand else "")
 
 
+PROBLEM_TYPES = ("free", "free_inhand", "tight", "tight_inhand")
+
+
+def type_from_name(name: str) -> str:
+    """The type a `sample_problems` name ends with (`unit3_0001_tight_inhand` ->
+    "tight_inhand"), for results that keep only the name; "other" for foreign names."""
+    for t in ("free_inhand", "tight_inhand", "free", "tight"):  # in-hand suffixes first
+        if name.endswith("_" + t):
+            return t
+    return "other"
+
+
 def sample_problems(
     scene,
     n: int,

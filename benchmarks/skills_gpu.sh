@@ -4,7 +4,10 @@
 # Usage (device tool): bash benchmarks/skills_gpu.sh SECONDS "NAME=SKILL [flags];NAME=SKILL ..."
 #   e.g. bash benchmarks/skills_gpu.sh 540 "place_box=place;open_door_bar=open --env.handle_family bar"
 # A spec `NAME=distill:SKILL --teachers DIR [flags]` runs multitask DAgger instead (`genjax
-# distill`; a teacher trained earlier in this folder is /tmp/skills/ITS_NAME).
+# distill`; a teacher trained earlier in this folder is /tmp/skills/ITS_NAME). `--teachers @A,B`
+# names runs of this call: the spec starts once runs A and B have ended (their budget may be
+# set shorter with `--ppo.max_seconds S`), on a folder of links to their exports (the best
+# evaluation; the run itself without one) in $ROOT/NAME.teachers, with the call's time left.
 # STAGGER (s, default 60) delays the other runs' start after the first, so that one process
 # compiles the MuJoCo Warp kernels (cached on disk) before the others load them. Everything returns as
 # $OUT/skills.tar (each run's config.json, metrics.jsonl, eval.json, log_tail.txt), refreshed every
@@ -30,11 +33,9 @@ bundle() {  # logs travel as their last 20 kB (a full one can pass $OUT's 16 MB 
 BUNDLER=$!
 START=$(date +%s); n=0; PIDS=()
 IFS=';' read -ra RUNS <<< "$SPECS"
-for spec in "${RUNS[@]}"; do
-  name=${spec%%=*}; rest=${spec#*=}; skill=${rest%% *}; flags=${rest#"$skill"}
-  run=$ROOT/$name; mkdir -p $run
-  resume=""; [ -d $run/checkpoints ] && resume="--resume"
-  [ $n = 1 ] && sleep ${STAGGER:-60}
+launch() {  # NAME SKILL FLAGS: one run under the call's time left, marked done when it ends
+  local name=$1 skill=$2 flags=$3 run=$ROOT/$1 resume="" left cmd
+  [ -d $run/checkpoints ] && resume="--resume"
   left=$(( SECS - ($(date +%s) - START) ))
   if [ "${skill#distill:}" != "$skill" ]; then  # distill:SKILL: multitask DAgger (flags name --teachers)
     cmd="distill ${skill#distill:} --dagger.max_seconds $(( left - EVAL_S ))"
@@ -42,8 +43,26 @@ for spec in "${RUNS[@]}"; do
     cmd="train $skill --ppo.max_seconds $(( left - EVAL_S )) --ppo.checkpoint_env_state false"
   fi
   echo "start $name: genjax $cmd$flags $resume ($left s left)"
-  ( timeout $(( left - 10 )) python3 -m genjax.cli $cmd --preset full --out $run $resume $flags \
-      2>&1 | tr '\r' '\n' | awk -f benchmarks/log_filter.awk > $run/log.txt ) &
+  timeout $(( left - 10 )) python3 -m genjax.cli $cmd --preset full --out $run $resume $flags \
+    2>&1 | tr '\r' '\n' | awk -f benchmarks/log_filter.awk >> $run/log.txt
+}
+for spec in "${RUNS[@]}"; do
+  name=${spec%%=*}; rest=${spec#*=}; skill=${rest%% *}; flags=${rest#"$skill"}
+  run=$ROOT/$name; mkdir -p $run; rm -f $run/.done
+  [ $n = 1 ] && sleep ${STAGGER:-60}
+  deps=$(sed -n 's/.*--teachers @\([^ ]*\).*/\1/p' <<< "$flags")
+  if [ -n "$deps" ]; then  # teachers trained in this call: start when they have ended
+    tdir=$ROOT/$name.teachers; flags=${flags/@$deps/$tdir}
+    ( for d in ${deps//,/ }; do while [ ! -f $ROOT/$d/.done ]; do sleep 5; done; done
+      rm -rf $tdir; mkdir -p $tdir
+      for d in ${deps//,/ }; do  # its export (the best evaluation), else the run's checkpoint
+        if [ -f $ROOT/$d/export/policy.json ]; then ln -s $ROOT/$d/export $tdir/$d
+        else ln -s $ROOT/$d $tdir/$d; fi
+      done
+      launch $name $skill "$flags"; touch $run/.done ) &
+  else
+    ( launch $name $skill "$flags"; touch $run/.done ) &
+  fi
   PIDS+=($!); n=$(( n + 1 ))
 done
 wait "${PIDS[@]}"

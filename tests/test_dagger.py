@@ -208,15 +208,17 @@ def test_checkpoint_resume_and_export(tmp_path, toy_run):
     a = train(groups, cfg, checkpoint_dir=ck, dagger=d)
     b = train(
         groups,
-        dataclasses.replace(cfg, iterations=3, checkpoint_buffer=True),
+        dataclasses.replace(cfg, iterations=3, checkpoint_buffer=True, resume_refill=0),
         checkpoint_dir=ck,
         resume=True,
         dagger=d,
     )
     assert [h["iteration"] for h in b.history] == [3]  # resumed after iteration 2
     # A fresh 3-iteration run differs from the resumed one only in the buffer (not
-    # checkpointed by default): the resumed buffer holds iteration 3's trajectories alone.
+    # checkpointed by default): without a refill the resumed buffer holds iteration 3's
+    # trajectories alone.
     assert b.metrics["buffer/trajectories"] == 32
+    assert "resume/refill_collections" not in b.metrics
     c = train(
         groups,
         dataclasses.replace(cfg, iterations=4, checkpoint_buffer=True),
@@ -224,7 +226,19 @@ def test_checkpoint_resume_and_export(tmp_path, toy_run):
         resume=True,
         dagger=d,
     )
-    assert c.metrics["buffer/trajectories"] == 64  # buffer restored from iteration 3
+    assert c.metrics["buffer/trajectories"] == 64  # buffer restored from iteration 3: no refill
+    assert "resume/refill_collections" not in c.metrics
+    # The default refill: the resumed run first collects until the buffer is full (256 / 32
+    # = 8 collections by the restored student, no SGD step), then iterates as before.
+    ck2 = str(tmp_path / "ck2")
+    train(groups, cfg, checkpoint_dir=ck2, dagger=d)
+    r = train(groups, dataclasses.replace(cfg, iterations=3), checkpoint_dir=ck2, resume=True,
+              dagger=d)  # fmt: skip
+    assert [h["iteration"] for h in r.history] == [3]
+    assert r.metrics["resume/refill_collections"] == 8
+    assert r.metrics["buffer/trajectories"] == 256
+    assert r.metrics["env_steps"] == 3 * 32 * d.horizon  # iterations' steps, as before
+    assert r.metrics["resume/refill_env_steps"] == 8 * 32 * d.horizon
     with pytest.raises(Exception, match="learning_rate"):
         train(groups, dataclasses.replace(cfg, learning_rate=1.0), dagger=d)
 

@@ -114,7 +114,8 @@ def _distill(args, env_over: dict, dag_over: dict) -> int:
         with open(cfg_path) as f:
             old = json.load(f)
         for k, v in record["dagger"].items():
-            if k in ("iterations", "eval_every", "checkpoint_every", "max_seconds"):
+            loop = ("iterations", "eval_every", "checkpoint_every", "max_seconds", "resume_refill")
+            if k in loop:
                 continue
             if json.loads(json.dumps(v)) != old.get("dagger", {}).get(k, v):
                 raise ConfigError(f"{k}: differs from the run being resumed in {args.out}")

@@ -82,6 +82,15 @@ class DaggerConfig:
     checkpoint_buffer: bool = field(
         False, doc="also checkpoint the replay buffer (GBs at full size)"
     )
+    resume_refill: int = field(
+        -1,
+        doc="on resume from a checkpoint without its buffer: collections (the student acts, "
+        "the teachers label, no training) that refill the buffer before training goes on "
+        "(-1 = until it is full, 0 = none). Training on one fresh collection instead lost "
+        "18 points of pick success in one iteration (benchmarks/results/"
+        "2026-12-25_dagger_pick_place_multi_h100.json)",
+        low=-1,
+    )
     max_seconds: float = field(
         0.0,
         doc="wall-clock budget: stop after the iteration that reaches this many seconds since "
@@ -324,6 +333,7 @@ class Dagger:
         self.benvs = [_batched(g.env, self.horizon) for g in groups]
         self.optimizer = make_optimizer(config)
         self.iterate = jax.jit(self._iterate, donate_argnums=(0, 1))
+        self.fill = jax.jit(self._fill, donate_argnums=(1,))
         self.evaluate = jax.jit(self._evaluate)
 
     # -- state
@@ -388,6 +398,16 @@ class Dagger:
             "collect/action_abs": jnp.mean(jnp.abs(label)),
         }
         return ts.replace(iteration=ts.iteration + 1), buf, metrics
+
+    def _fill(self, params: Any, buf: rb.TrajectoryBuffer, key: jax.Array):
+        """One collection into the buffer, no training (a resumed run's refill)."""
+        steps, traj, succ, _ = self.collect(params, key)
+        return rb.insert(buf, steps, traj), jnp.mean(succ)
+
+    def refill_collections(self, config: DaggerConfig) -> int:
+        """Collections `config.resume_refill` asks for (-1: enough to fill the buffer)."""
+        n = config.resume_refill
+        return -(-config.capacity() // self.n_collect) if n < 0 else n
 
     def _evaluate(self, params: Any, key: jax.Array) -> dict:
         """Student vs teacher success on the same held-out reset keys, per group and overall."""
@@ -456,10 +476,11 @@ def train(
 
     `progress_fn(env_steps, metrics)` is called after every iteration (and evaluation).
     With `checkpoint_dir`, Orbax checkpoints are written every `checkpoint_every` iterations
-    and at the end; `resume` continues from the newest (the buffer restarts empty unless
-    `checkpoint_buffer`). `dagger`: a `Dagger` built earlier for the same groups and a config
-    that differs at most in host-loop fields (iterations, eval/checkpoint cadence, seed):
-    its compiled programs are reused.
+    and at the end; `resume` continues from the newest (without `checkpoint_buffer` the buffer
+    restarts empty and `resume_refill` collections refill it before training goes on).
+    `dagger`: a `Dagger` built earlier for the same groups and a config that differs at most
+    in host-loop fields (iterations, eval/checkpoint cadence, seed, refill): its compiled
+    programs are reused.
     """
     from genjax.checkpoint import Checkpointer
 
@@ -470,7 +491,7 @@ def train(
         d = dagger
         loop = (
             "iterations", "eval_every", "checkpoint_every", "checkpoint_buffer", "seed",
-            "max_seconds",
+            "max_seconds", "resume_refill",
         )  # fmt: skip
         for f in dataclasses.fields(config):
             if f.name not in loop and getattr(config, f.name) != getattr(d.config, f.name):
@@ -481,15 +502,17 @@ def train(
     k_init, k_eval = jax.random.split(key)
     ts, buf = d.init(k_init)
     ckpt = Checkpointer(checkpoint_dir, keep=3) if checkpoint_dir else None
-    start = 0
+    start, refill = 0, 0
     if ckpt is not None and resume and ckpt.latest_step() is not None:
         step = ckpt.latest_step()
         has_buf = bool(ckpt.metadata(step).get("has_buffer", False))
         tree, _ = ckpt.restore(step, {"ts": ts, "buffer": buf} if has_buf else {"ts": ts})
         ts = tree["ts"]
+        start = int(ts.iteration)
         if has_buf:
             buf = tree["buffer"]
-        start = int(ts.iteration)
+        else:  # the buffer restarts empty: refilled below, before any SGD step
+            refill = d.refill_collections(config) if start else 0
 
     def save(it: int):
         if ckpt is None:
@@ -514,12 +537,23 @@ def train(
     # K ablation lost its only, final evaluation that way)
     k_held = jax.random.fold_in(k_eval, 0)  # the same held-out keys each time
     evaluate = d.evaluate.lower(ts.params, k_held).compile()
+    refill_success = []  # inside the budget, like the iterations
+    refill_key = jax.random.fold_in(jax.random.PRNGKey(config.seed + 1), start)
+    for i in range(refill):
+        buf, succ = d.fill(ts.params, buf, jax.random.fold_in(refill_key, i))
+        refill_success.append(succ)
     for it in range(start, config.iterations):
         ts, buf, m = d.iterate(ts, buf)
         metrics = {k: float(v) for k, v in jax.device_get(m).items()}
         metrics["env_steps"] = float((it + 1) * steps_per_it)  # steps run, resumed ones included
         metrics["time/wall_s"] = time.perf_counter() - t0
-        metrics["time/env_steps_per_s"] = steps_per_it * (it + 1 - start) / metrics["time/wall_s"]
+        metrics["time/env_steps_per_s"] = (
+            steps_per_it * (it + 1 - start + refill) / metrics["time/wall_s"]
+        )
+        if refill and it == start:
+            metrics["resume/refill_collections"] = float(refill)
+            metrics["resume/refill_env_steps"] = float(refill * steps_per_it)
+            metrics["resume/refill_student_success"] = float(jnp.mean(jnp.stack(refill_success)))
         out_of_time = bool(config.max_seconds) and metrics["time/wall_s"] >= config.max_seconds
         last = it + 1 == config.iterations or out_of_time
         if (config.eval_every and (it + 1) % config.eval_every == 0) or last:

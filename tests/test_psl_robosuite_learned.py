@@ -184,7 +184,7 @@ def test_skill_choice_per_condition():
     assert L.task_skills(R.TASKS["Door"]) == ("grasp_handle", "open")
 
 
-def test_skills_folder_errors(skills_dir, tmp_path):
+def test_skills_folder_errors(skills_dir, tmp_path, capsys):
     got = L.load_skills(skills_dir, ("pick",))
     assert got["pick"].image_shape == (84, 84, 3)
     assert (got["pick"].pos_scale, got["pick"].rot_scale) == (0.05, 0.05)
@@ -202,6 +202,49 @@ def test_skills_folder_errors(skills_dir, tmp_path):
 
     with pytest.raises(SystemExit):  # refused before a peer starts: the plan needs place
         main(["--task", "robosuite:PickPlaceCan", "--skills", skills_dir])
+    # the students' deployment fields: typed, validated, refused without students; one line
+    for flags, want in ((["--learned.pick_steps", "0"], "pick_steps"),
+                        (["--learned.bogus", "1"], "bogus"),
+                        (["--skills", "scripted", "--learned.lift", "0.1"], "--skills DIR only")):
+        with pytest.raises(SystemExit) as e:
+            main(["--task", "robosuite:Lift", "--skills", skills_dir, *flags])
+        assert e.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert want in err and err.startswith("genjax psl: error:"), err
+    # `missing="scripted"` leaves the absent skills to the scripted policy, but not all of them
+    assert list(L.load_skills(skills_dir, ("pick", "place"), missing="scripted")) == ["pick"]
+    with pytest.raises(ConfigError, match="holds none of the skill folders"):
+        L.load_skills(skills_dir, ("place", "open"), missing="scripted")
+    with pytest.raises(ConfigError, match="missing_skills: 'skip'"):
+        L.load_skills(skills_dir, ("pick",), missing="skip")
+
+
+class _Recorder:
+    """A `LocalPolicy` that says who it is, with the learned policy's `skills` map."""
+
+    def __init__(self, name, skills=()):
+        self.name, self.skills, self.log, self.student_s = name, dict.fromkeys(skills), [], []
+        self.resets = []
+
+    def reset(self, condition):
+        self.resets.append(condition)
+
+    def __call__(self, obs):
+        return self.name
+
+
+def test_mixed_policy_runs_learned_stages_where_a_student_is():
+    learned, scripted = _Recorder("learned", ("pick", "grasp_handle")), _Recorder("scripted")
+    mix = L.MixedLocalPolicy(learned, scripted)
+    got = []
+    for cond, obs in (("grasp", {}), ("place", {}), ("grasp", {"handle": True}), ("grasp", {})):
+        mix.reset(cond)
+        got.append([mix(obs), mix(obs)])  # the choice holds for the whole stage
+    # grasp -> pick (a student); place -> place (none); a handle grasp needs grasp_handle and
+    # open, and open has no student: scripted
+    assert got == [["learned"] * 2, ["scripted"] * 2, ["scripted"] * 2, ["learned"] * 2]
+    assert mix.stage_policies == ["learned", "scripted", "scripted", "learned"]
+    assert learned.resets == scripted.resets == ["grasp", "place", "grasp", "grasp"]
 
 
 def test_learned_policy_phases_and_action_mapping(skills_dir):

@@ -3,7 +3,8 @@
     genjax psl --task tabletop-pick-place --episodes N [--backend cached|llm] [--seed S]
                [--neural-mp CKPT] [--timeout 25]
     genjax psl --task robosuite:<Task> --skills scripted|DIR --episodes N [--noise SIGMA]
-               [--video OUT.mp4] [--json OUT]
+               [--missing-skills error|scripted] [--learned.FIELD V ...] [--video OUT.mp4]
+               [--json OUT]
     genjax psl --show-plan TASK [--backend cached|llm]
 
 Runs the CPU PSL pipeline (plan -> sequence -> scripted local policy per stage) and prints
@@ -22,7 +23,15 @@ from genjax.atomic import write_bytes
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="genjax psl", description="Plan-Seq-Learn on CPU.")
+    from genjax.cli import _fields_help, _split_field_flags
+
+    argv, learned_over = _split_field_flags(list(argv), ("learned",))
+    p = argparse.ArgumentParser(prog="genjax psl", description="Plan-Seq-Learn on CPU.",
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    if "-h" in argv or "--help" in argv:
+        from genjax.deploy.plan.learned_skills import LearnedSkillsConfig
+
+        p.epilog = _fields_help("learned skills (--skills DIR)", LearnedSkillsConfig, "learned")
     p.add_argument("--task", default="tabletop-pick-place", help="task (CPU: tabletop-pick-place)")
     p.add_argument("--episodes", type=int, default=1, help="episodes to run")
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
@@ -34,6 +43,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--skills", default="scripted",
                    help="robosuite local policies: 'scripted', or a folder of exported "
                         "students, one per skill (DIR/pick, DIR/place, ...)")  # fmt: skip
+    p.add_argument("--missing-skills", choices=("error", "scripted"), default="error",
+                   help="--skills DIR without a student a stage needs: refuse (error), or run "
+                        "that stage's scripted policy (scripted)")  # fmt: skip
     p.add_argument("--noise", type=float, default=0.0, help="target pose noise std (m)")
     p.add_argument("--video", default=None, help="mp4 of the first episode (robosuite)")
     p.add_argument("--json", default=None, help="also write the JSON summary here")
@@ -57,10 +69,17 @@ def main(argv: list[str]) -> int:
         name = a.task.partition(":")[2]
         if name not in R.TASKS:
             p.error(f"--task {a.task!r}: robosuite tasks with a PSL mapping: {sorted(R.TASKS)}")
+        from envs_mjx.core.config import apply_overrides
+        from genjax.deploy.plan.learned_skills import LearnedSkillsConfig
+
         try:
+            if learned_over and a.skills == "scripted":
+                raise ConfigError(f"learned.{next(iter(learned_over))}: set with --skills DIR only")
+            learned = apply_overrides(LearnedSkillsConfig(), learned_over)
             out = R.run(name, a.episodes, a.seed, a.noise, a.skills, a.video, a.backend,
                         log=lambda m: print(m, file=sys.stderr),
-                        camera_size=a.camera_size)  # fmt: skip
+                        camera_size=a.camera_size, missing_skills=a.missing_skills,
+                        learned=learned)  # fmt: skip
         except (NotImplementedError, ConfigError) as e:
             p.error(str(e))
         text = json.dumps(out)
@@ -68,6 +87,8 @@ def main(argv: list[str]) -> int:
             write_bytes(a.json, text.encode())
         print(text)
         return 0
+    if learned_over:
+        p.error(f"--learned.{next(iter(learned_over))}: robosuite tasks with --skills DIR only")
     if a.task != "tabletop-pick-place":
         p.error(f"--task {a.task!r}: tabletop-pick-place or robosuite:<Task>")
     from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene

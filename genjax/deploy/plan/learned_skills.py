@@ -150,13 +150,22 @@ def load_skill(root: str, skill: str) -> LoadedSkill:
                        float(env_cfg.pos_action_scale), float(env_cfg.rot_action_scale))  # fmt: skip
 
 
-def load_skills(root: str, skills) -> dict[str, LoadedSkill]:
-    """`load_skill` for each of `skills` (a missing folder names the skill)."""
+def load_skills(root: str, skills, missing: str = "error") -> dict[str, LoadedSkill]:
+    """`load_skill` for each of `skills` (a missing folder names the skill). `missing`
+    "scripted": skills without a folder in `root` are left out (their stages run the scene's
+    scripted policy, `MixedLocalPolicy`); at least one must be there."""
     if not os.path.isdir(root):
         raise ConfigError(
             f"skills: {root} is not a directory ('scripted', or a folder of exported students)"
         )
-    return {s: load_skill(root, s) for s in dict.fromkeys(skills)}
+    if missing not in ("error", "scripted"):
+        raise ConfigError(f"missing_skills: {missing!r} (error or scripted)")
+    names = list(dict.fromkeys(skills))
+    if missing == "scripted":
+        names = [s for s in names if os.path.isdir(os.path.join(root, s))]
+        if not names:
+            raise ConfigError(f"skills: {root} holds none of the skill folders {list(skills)}")
+    return {s: load_skill(root, s) for s in names}
 
 
 def task_skills(spec, backend: str = "cached") -> tuple[str, ...]:
@@ -346,6 +355,38 @@ class LearnedLocalPolicy:
             up = np.array([0.0, 0.0, cfg.rise])
             return (np.zeros(3) if self.count < cfg.release_steps else up), OPEN, rot
         return np.zeros(3), CLOSED, rot  # open/close with a fixed duration: hold
+
+
+class MixedLocalPolicy:
+    """Learned where there is a student, scripted elsewhere: a stage whose skills
+    (`skills_for`) all have a student runs `learned`, any other stage `scripted` (both PSL
+    `LocalPolicy`s over the same scene), so one student can be measured inside a whole task
+    before the others exist. `stage_policies` records each stage's choice."""
+
+    def __init__(self, learned: LearnedLocalPolicy, scripted):
+        self.learned, self.scripted = learned, scripted
+        self.stage_policies: list[str] = []
+
+    @property
+    def log(self) -> list[dict]:
+        return self.learned.log
+
+    @property
+    def student_s(self) -> list[float]:
+        return self.learned.student_s
+
+    def reset(self, condition: str) -> None:
+        self.condition, self.active = condition, None
+        self.learned.reset(condition)
+        self.scripted.reset(condition)
+
+    def __call__(self, obs: dict):
+        if self.active is None:  # the handle flag comes with the stage's first observation
+            need = skills_for(self.condition, bool(obs.get("handle", False)))
+            learned = all(s in self.learned.skills for s in need)
+            self.active = self.learned if learned else self.scripted
+            self.stage_policies.append("learned" if learned else "scripted")
+        return self.active(obs)
 
 
 def stats_ms(samples: list[float]) -> dict[str, float]:

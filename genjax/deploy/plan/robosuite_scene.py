@@ -1266,11 +1266,15 @@ def pipeline(scene: RobosuiteScene, policy, backend: str = "cached", noise: floa
 
 def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str = "scripted",
         video: str | None = None, backend: str = "cached", log=None,
-        camera_size: int = 0) -> dict:  # fmt: skip
+        camera_size: int = 0, missing_skills: str = "error",
+        learned=None) -> dict:  # fmt: skip
     """`episodes` PSL episodes of robosuite:`task` (sequentially, one peer process); returns
     the JSON-able summary `genjax psl` prints. `camera_size` > 0: the global cameras render
     that many pixels square instead of `RobosuiteSceneConfig.image` (the stage checks' point
-    counts were tuned at 128)."""
+    counts were tuned at 128). `missing_skills` "scripted": stages whose skill has no student
+    in `skills` run the scripted policy (`learned_skills.MixedLocalPolicy`; each episode's
+    `stage_policies` says which ran). `learned`: a `learned_skills.LearnedSkillsConfig` for
+    the students (default: its defaults)."""
     import time
 
     from genjax.deploy.replay import _VideoWriter
@@ -1279,7 +1283,8 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
     if skills != "scripted":  # learned: every skill the plan needs, loaded before the peer starts
         from genjax.deploy.plan import learned_skills as L
 
-        loaded = L.load_skills(skills, L.task_skills(TASKS[task], backend))
+        need = L.task_skills(TASKS[task], backend)
+        loaded = L.load_skills(skills, need, missing_skills)
     cfg = RobosuiteSceneConfig()
     if camera_size:
         cfg = dataclasses.replace(cfg, image=(int(camera_size), int(camera_size)))
@@ -1290,15 +1295,23 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
             label = f"scripted (genjax.deploy.plan.robosuite_scene.scripted_policy({task!r}))"
         else:
             scene.wrist = L.wrist_request(loaded)
-            policy = L.LearnedLocalPolicy(loaded, L.student_kinematics(scene.kinematics))
+            students = L.LearnedLocalPolicy(loaded, L.student_kinematics(scene.kinematics),
+                                            learned or L.LearnedSkillsConfig())  # fmt: skip
+            policy = students
             label = f"learned ({skills}: {', '.join(loaded)})"
+            rest = [s for s in need if s not in loaded]
+            if rest:
+                policy = L.MixedLocalPolicy(policy, scripted_policy(task))
+                label += f" + scripted ({', '.join(rest)})"
         pipe = pipeline(scene, policy, backend, noise)
-        reports, logs, t0 = [], [], time.perf_counter()
+        reports, logs, stage_policies, t0 = [], [], [], time.perf_counter()
         for i in range(episodes):
             scene.record, scene.video_frames = bool(video) and i == 0, []
             n_log = len(getattr(policy, "log", ()))
+            n_stage = len(getattr(policy, "stage_policies", ()))
             r = pipe.run_episode(seed + i)
             logs.append(list(getattr(policy, "log", ()))[n_log:])
+            stage_policies.append(list(getattr(policy, "stage_policies", ()))[n_stage:])
             if scene.record:
                 w = _VideoWriter(video, fps=20)
                 for f in scene.video_frames:
@@ -1315,6 +1328,7 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
         "task": f"robosuite:{task}", "episodes": episodes, "seed": seed, "noise_sigma": noise,
         "camera_size": list(cfg.image),
         "local_policy": label,
+        **({"learned_skills_config": dataclasses.asdict(students.cfg)} if loaded else {}),
         "success_rate": sum(r.success for r in reports) / len(reports),
         "avg_stages_completed": sum(int(r.stages_completed) for r in reports) / len(reports),
         "num_stages": reports[0].num_stages, "seconds": seconds,
@@ -1328,8 +1342,10 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
     if loaded is not None:  # per executed skill: student steps, first-frame mask, depth range
         from genjax.deploy.plan.learned_skills import stats_ms
 
-        for d, lg in zip(out["episodes_detail"], logs, strict=True):
+        for d, lg, sp in zip(out["episodes_detail"], logs, stage_policies, strict=True):
             d["skills"] = lg
+            if isinstance(policy, L.MixedLocalPolicy):
+                d["stage_policies"] = sp
         out["per_step_ms"] = {"wrist_render": stats_ms(scene.wrist_s),
                               "student": stats_ms(policy.student_s)}  # fmt: skip
     return out

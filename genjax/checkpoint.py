@@ -128,13 +128,25 @@ class Checkpointer:
             if name not in arrays:  # zero-size: nothing was stored, the target has the shape
                 leaves.append(target_leaves[i])
                 continue
-            leaf = state[name]
+            leaf = _like_target(state[name], target_leaves[i])
             leaves.append(jax.random.wrap_key_data(leaf) if is_key else leaf)
         treedef = jax.tree_util.tree_structure(target)
         return jax.tree_util.tree_unflatten(treedef, leaves), meta["user"]
 
     def close(self) -> None:
         self._manager.close()
+
+
+def _like_target(leaf: Any, target: Any) -> Any:
+    """Orbax hands back arrays committed to the target's device; a freshly initialised target
+    is uncommitted. Committed arguments lower to another module (sharding annotations on the
+    parameters), so a resumed run missed both jit's cache and the persistent XLA cache its
+    fresh start had filled, and compiled its step anew (resumed DAgger on the H100: first
+    iteration 216-339 s, a fresh start from the cache 111 s). An uncommitted target gets an
+    uncommitted copy (through the host, once per restore)."""
+    if isinstance(target, jax.Array) and not getattr(target, "_committed", True):
+        return jax.numpy.asarray(np.asarray(leaf))
+    return leaf
 
 
 def _abstract(x: Any) -> Any:

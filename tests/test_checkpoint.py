@@ -85,6 +85,24 @@ def test_kill_and_resume_is_bit_exact(tmp_path):
         )
 
 
+def test_restore_keeps_the_target_uncommitted_so_jit_does_not_recompile(tmp_path):
+    # A fresh state is uncommitted; Orbax restores committed arrays, which lower to another
+    # module (sharding annotations): a resumed run missed jit's and the persistent XLA cache.
+    tree = {"w": jnp.arange(6.0).reshape(2, 3), "key": jax.random.key(3), "n": jnp.int32(2)}
+    save_checkpoint(tmp_path, 1, tree)
+    _, restored, _ = restore_latest(tmp_path, target=tree)
+    _assert_trees_equal(jax.random.key_data(restored["key"]), jax.random.key_data(tree["key"]))
+    f = jax.jit(lambda t: t["w"] * t["n"] + jax.random.uniform(t["key"], (2, 3)))
+    np.testing.assert_array_equal(np.asarray(f(tree)), np.asarray(f(restored)))
+    assert f._cache_size() == 1
+    assert f.lower(tree).as_text() == f.lower(restored).as_text()  # the persistent cache's key
+    # a committed target (placed on a device on purpose) gets committed arrays back
+    placed = jax.device_put(tree, jax.devices()[0])
+    _, back, _ = restore_latest(tmp_path, target=placed)
+    f(placed), f(back)
+    assert f._cache_size() == 2  # one entry for committed inputs, shared by both
+
+
 def test_zero_size_leaves_round_trip(tmp_path):
     """mjx.Data of a scene without mocap bodies has (0, 3) arrays; Orbax cannot store them."""
     tree = {"a": jnp.arange(3.0), "empty": jnp.zeros((0, 3)), "key": jax.random.key(1)}

@@ -3,17 +3,18 @@
 # over consecutive calls on the same warm machine (the jax.export program is left there:
 # `load_student` rebuilds the net from the weights when it is absent).
 # On the device (repo root):  bash benchmarks/student_fetch.sh out NAME PART
-#   NAME: a run of skills_gpu.sh (/tmp/skills/NAME/export); PART 0, 1, ...: four pieces each
-#   (part 0 also carries student.json); prints how many parts there are.
+#   NAME: a run of skills_gpu.sh ($SKILLS_ROOT/NAME/export, default /tmp/skills); PART 0, 1, ...:
+#   four pieces (PIECE_BYTES, default 16000000) each (part 0 also carries student.json); prints
+#   how many parts there are.
 # Here:  bash benchmarks/student_fetch.sh join DEST DIR...
 #   DIR: the calls' files_at folders, in any order; writes DEST/student.json and
 #   DEST/student.safetensors (temp + rename) and checks the weights' sha256 against student.json.
 set -e
 if [ "$1" = out ]; then
-  name=$2; part=${3:-0}; src=/tmp/skills/$name/export; pieces=/tmp/fetch_$name
+  name=$2; part=${3:-0}; src=${SKILLS_ROOT:-/tmp/skills}/$name/export; pieces=$src/../fetch_pieces
   [ -f $src/student.json ] || { echo "no student export in $src"; exit 1; }
   rm -rf $pieces; mkdir -p $pieces  # split afresh each call (< 1 s)
-  split -b 16000000 -d -a 2 $src/student.safetensors $pieces/$name.w.
+  split -b ${PIECE_BYTES:-16000000} -d -a 2 $src/student.safetensors $pieces/$name.w.
   n=$(ls $pieces/$name.w.* | wc -l)
   echo "$name: $n pieces, $(( (n + 3) / 4 )) parts"
   [ "$part" = 0 ] && cp $src/student.json $OUT/$name.student.json

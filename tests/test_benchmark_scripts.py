@@ -282,3 +282,40 @@ def test_mp_eval_report_merges_parts_once_by_problem_type(tmp_path):
     other.write_text(json.dumps({"planner": "ompl:Y", "budget_s": 1.0, "problems": []}))
     with pytest.raises(SystemExit, match="planner"):
         mod.merge(paths + [str(other)])
+
+
+@pytest.mark.skipif(shutil.which("split") is None, reason="no coreutils split")
+def test_student_fetch_round_trip_in_pieces(tmp_path):
+    """student_fetch.sh: `out` parts (four pieces each, student.json with part 0) joined in
+    any order give the weights back, checked against student.json's sha256; a missing piece
+    is refused and leaves no student behind."""
+    import hashlib
+    import json
+    import os
+
+    script = AWK.parent / "student_fetch.sh"
+    exp = tmp_path / "skills" / "st" / "export"
+    exp.mkdir(parents=True)
+    data = os.urandom(10_000)
+    (exp / "student.safetensors").write_bytes(data)
+    sha = hashlib.sha256(data).hexdigest()
+    (exp / "student.json").write_text(json.dumps({"sha256": {"student.safetensors": sha}}))
+    env = dict(os.environ, SKILLS_ROOT=str(tmp_path / "skills"), PIECE_BYTES="1000")
+    parts = []
+    for part in range(3):  # 10 pieces: parts of 4, 4 and 2
+        out = tmp_path / f"out{part}"
+        out.mkdir()
+        r = subprocess.run(["bash", str(script), "out", "st", str(part)], env=dict(env, OUT=str(out)),
+                           capture_output=True, text=True, check=True)  # fmt: skip
+        assert "10 pieces, 3 parts" in r.stdout
+        parts.append(out)
+    assert sorted(os.listdir(parts[0])) == ["st.student.json"] + [f"st.w.{i:02d}" for i in range(4)]
+    dest = tmp_path / "joined"
+    subprocess.run(["bash", str(script), "join", str(dest), *map(str, parts[::-1])], check=True,
+                   capture_output=True)  # fmt: skip
+    assert (dest / "student.safetensors").read_bytes() == data
+    os.remove(parts[1] / "st.w.05")
+    r = subprocess.run(["bash", str(script), "join", str(tmp_path / "bad"), *map(str, parts)],
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode != 0 and "sha256" in r.stderr
+    assert not (tmp_path / "bad" / "student.safetensors").exists()

@@ -263,6 +263,7 @@ def test_learned_policy_phases_and_action_mapping(skills_dir):
     obs = dict(tcp=np.array([0.5, 0.0, 0.3]), hand=(np.zeros(3), rot), opening=0.04,
                wrist=dict(z=z, target=tgt, q=q, qd=np.zeros(7)))  # fmt: skip
     ref = L.StudentObsBuilder(default_kinematics(), CameraConfig())
+    commanded = []
     for _ in range(3):  # student: its action x (0.05 m, 0.05 rad), gripper open
         stu = ref(z, tgt, q, np.zeros(7))
         a = np.asarray(
@@ -273,9 +274,11 @@ def test_learned_policy_phases_and_action_mapping(skills_dir):
         np.testing.assert_allclose(new_rot, np.asarray(axis_angle_to_mat(0.05 * a[3:])) @ rot,
                                    atol=1e-6)  # fmt: skip
         assert grip == L.OPEN and np.all(np.abs(a) <= 1.0)
+        commanded.append(pytest.approx(float(np.linalg.norm(dpos)), abs=1e-4))
     log = pol.log[-1]
     assert log == {"skill": "pick", "student_steps": 3, "seg0_pixels": 400,
-                   "depth_min": pytest.approx(2 / 3), "depth_max": pytest.approx(2 / 3)}  # fmt: skip
+                   "depth_min": pytest.approx(2 / 3), "depth_max": pytest.approx(2 / 3),
+                   "commanded_m": commanded}  # fmt: skip
     # scripted close: still, closed, until the fingers stop (2nd step: 0.5 mm -> still)
     for opening in (0.03, 0.0298):
         dpos, grip, r = pol(dict(obs, opening=opening))

@@ -278,7 +278,9 @@ class LearnedLocalPolicy:
                  cfg: LearnedSkillsConfig = LearnedSkillsConfig()):  # fmt: skip
         self.skills, self.cfg = skills, validate(cfg)
         self.builders = {n: StudentObsBuilder(kinematics, s.camera) for n, s in skills.items()}
-        self.log: list[dict] = []  # per executed skill: seg0 pixels, depth range, steps, timing
+        #: per executed skill: seg0 pixels, depth range, student steps and each step's
+        #: commanded TCP translation (m)
+        self.log: list[dict] = []
         self.student_s: list[float] = []
 
     def reset(self, condition: str) -> None:
@@ -289,7 +291,7 @@ class LearnedLocalPolicy:
         self.skill, self.phase, self.count = skill, "student", 0
         self.builders[skill].reset()
         self.log.append({"skill": skill, "student_steps": 0, "seg0_pixels": 0,
-                         "depth_min": 1.0, "depth_max": 0.0})  # fmt: skip
+                         "depth_min": 1.0, "depth_max": 0.0, "commanded_m": []})  # fmt: skip
 
     def _steps(self, skill: str) -> int:
         return int(getattr(self.cfg, f"{skill}_steps"))
@@ -326,6 +328,7 @@ class LearnedLocalPolicy:
         rec["depth_max"] = max(rec["depth_max"], float(stu["depth"].max()))
         self.count += 1
         a = np.clip(a, -1.0, 1.0)
+        rec["commanded_m"].append(round(float(sk.pos_scale * np.linalg.norm(a[:3])), 4))
         new_rot = np.asarray(axis_angle_to_mat(sk.rot_scale * a[3:]), float) @ rot
         grip = CLOSED if self._holding(self.skill) else OPEN
         return sk.pos_scale * a[:3], grip, new_rot

@@ -60,17 +60,20 @@ def gmm_sample(params: GMMParams, key: jax.Array) -> jax.Array:
     return mean + std * jax.random.normal(k_noise, mean.shape, mean.dtype)
 
 
+def _mean_of(params: GMMParams, mode: jax.Array) -> jax.Array:
+    """Mean [..., D] of mode index `mode` [...]."""
+    return jnp.take_along_axis(params.means, mode[..., None, None], axis=-2)[..., 0, :]
+
+
 def gmm_sampled_mode_mean(params: GMMParams, key: jax.Array) -> jax.Array:
     """Mean [..., D] of a mode drawn from the mixture weights: robomimic's low-noise
     evaluation (`low_noise_eval`: every std set to 1e-4, then a sample), without the noise."""
-    mode = jax.random.categorical(key, params.logits, axis=-1)
-    return jnp.take_along_axis(params.means, mode[..., None, None], axis=-2)[..., 0, :]
+    return _mean_of(params, jax.random.categorical(key, params.logits, axis=-1))
 
 
 def gmm_mode_mean(params: GMMParams) -> jax.Array:
     """Mean [..., D] of the highest-weight mode (deterministic action)."""
-    mode = jnp.argmax(params.logits, axis=-1)
-    return jnp.take_along_axis(params.means, mode[..., None, None], axis=-2)[..., 0, :]
+    return _mean_of(params, jnp.argmax(params.logits, axis=-1))
 
 
 __all__ = [

@@ -599,7 +599,7 @@ PROBLEM_TYPES = ("free", "free_inhand", "tight", "tight_inhand")
 def type_from_name(name: str) -> str:
     """The type a `sample_problems` name ends with (`unit3_0001_tight_inhand` ->
     "tight_inhand"), for results that keep only the name; "other" for foreign names."""
-    for t in ("free_inhand", "tight_inhand", "free", "tight"):  # in-hand suffixes first
+    for t in sorted(PROBLEM_TYPES, key=len, reverse=True):  # `free` also ends `free_inhand`
         if name.endswith("_" + t):
             return t
     return "other"

@@ -4,12 +4,14 @@
 # takes the same SGD_STEPS minibatch updates for every K (so only the data differ); the buffer
 # holds the last K collections (B = B_OBJ x objects). Student success while collecting
 # (`collect/student_success`: the student acts) is in each run's metrics.jsonl; the held-out
-# student-vs-teacher evaluation runs at the end (its compile is inside the budget). One call is
-# one measurement: the buffer is not checkpointed (K=100 holds ~10 GB), so a resumed run would
-# start it empty.
+# student-vs-teacher evaluation runs at the end (its compile is inside the budget). A second call
+# on the same warm machine resumes each run: the buffer is not checkpointed (K=100 holds ~10 GB),
+# so the restored student first refills it with as many collections as it held (min(K,
+# iterations); `--dagger.resume_refill`, no SGD step), then training goes on.
 # Usage (device tool, after the warp setup calls of benchmarks/README.md):
 #   bash benchmarks/dagger_k_ablation.sh SECONDS [K ...]      (default K: 1 10 100)
 #   env: TEACHERS (runs/kab: place capsule + cylinder), SKILL (place), B_OBJ (32), SGD_STEPS (32)
+#   e.g. TEACHERS=.teach/pick SKILL=pick (carry .teach: the pick box/cylinder/ellipsoid experts)
 SECS=${1:-555}; shift
 KS=${*:-1 10 100}
 TEACHERS=${TEACHERS:-runs/kab}; SKILL=${SKILL:-place}; B_OBJ=${B_OBJ:-32}; SGD=${SGD_STEPS:-32}

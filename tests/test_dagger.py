@@ -228,17 +228,20 @@ def test_checkpoint_resume_and_export(tmp_path, toy_run):
     )
     assert c.metrics["buffer/trajectories"] == 64  # buffer restored from iteration 3: no refill
     assert "resume/refill_collections" not in c.metrics
-    # The default refill: the resumed run first collects until the buffer is full (256 / 32
-    # = 8 collections by the restored student, no SGD step), then iterates as before.
+    # The default refill: the resumed run first collects as many collections as its buffer
+    # held at the checkpoint (2 iterations: 2 by the restored student, no SGD step; at most
+    # 256 / 32 = 8, a full buffer), then iterates as before: its buffer holds what an
+    # uninterrupted run's would.
     ck2 = str(tmp_path / "ck2")
     train(groups, cfg, checkpoint_dir=ck2, dagger=d)
     r = train(groups, dataclasses.replace(cfg, iterations=3), checkpoint_dir=ck2, resume=True,
               dagger=d)  # fmt: skip
     assert [h["iteration"] for h in r.history] == [3]
-    assert r.metrics["resume/refill_collections"] == 8
-    assert r.metrics["buffer/trajectories"] == 256
+    assert r.metrics["resume/refill_collections"] == 2
+    assert r.metrics["buffer/trajectories"] == 3 * 32
     assert r.metrics["env_steps"] == 3 * 32 * d.horizon  # iterations' steps, as before
-    assert r.metrics["resume/refill_env_steps"] == 8 * 32 * d.horizon
+    assert r.metrics["resume/refill_env_steps"] == 2 * 32 * d.horizon
+    assert d.refill_collections(cfg, 20) == 8  # never more than a full buffer
     with pytest.raises(Exception, match="learning_rate"):
         train(groups, dataclasses.replace(cfg, learning_rate=1.0), dagger=d)
 

@@ -86,7 +86,8 @@ class DaggerConfig:
         -1,
         doc="on resume from a checkpoint without its buffer: collections (the student acts, "
         "the teachers label, no training) that refill the buffer before training goes on "
-        "(-1 = until it is full, 0 = none). Training on one fresh collection instead lost "
+        "(-1 = as many as the buffer held when the checkpoint was written, 0 = none). "
+        "Training on one fresh collection instead lost "
         "18 points of pick success in one iteration (benchmarks/results/"
         "2026-12-25_dagger_pick_place_multi_h100.json)",
         low=-1,
@@ -404,10 +405,12 @@ class Dagger:
         steps, traj, succ, _ = self.collect(params, key)
         return rb.insert(buf, steps, traj), jnp.mean(succ)
 
-    def refill_collections(self, config: DaggerConfig) -> int:
-        """Collections `config.resume_refill` asks for (-1: enough to fill the buffer)."""
+    def refill_collections(self, config: DaggerConfig, done: int) -> int:
+        """Collections `config.resume_refill` asks for after `done` iterations (-1: as many as
+        the buffer held then, one per iteration up to full, so a resumed run trains on as
+        much data as an uninterrupted one)."""
         n = config.resume_refill
-        return -(-config.capacity() // self.n_collect) if n < 0 else n
+        return min(-(-config.capacity() // self.n_collect), done) if n < 0 else n
 
     def _evaluate(self, params: Any, key: jax.Array) -> dict:
         """Student vs teacher success on the same held-out reset keys, per group and overall."""
@@ -512,7 +515,7 @@ def train(
         if has_buf:
             buf = tree["buffer"]
         else:  # the buffer restarts empty: refilled below, before any SGD step
-            refill = d.refill_collections(config) if start else 0
+            refill = d.refill_collections(config, start) if start else 0
 
     def save(it: int):
         if ckpt is None:

@@ -21,7 +21,7 @@ export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/genjax_xla
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 SECS=${1:-540}; SPECS=${2:?"runs: NAME=SKILL [flags];..."}
 EVAL_S=${EVAL_S:-150}  # training stops this long before SECS for the final eval + export
-ROOT=/tmp/skills; mkdir -p $ROOT
+ROOT=${SKILLS_ROOT:-/tmp/skills}; mkdir -p $ROOT
 source benchmarks/ckpt_carry.sh
 ckpt_carry_in $ROOT .ckpt  # runs carried from an earlier session resume here
 bundle() {  # logs travel as their last 20 kB (a full one can pass $OUT's 16 MB per file)

@@ -319,3 +319,49 @@ def test_student_fetch_round_trip_in_pieces(tmp_path):
                        capture_output=True, text=True)  # fmt: skip
     assert r.returncode != 0 and "sha256" in r.stderr
     assert not (tmp_path / "bad" / "student.safetensors").exists()
+
+
+@pytest.mark.skipif(shutil.which("awk") is None, reason="no awk")
+def test_skills_gpu_teachers_of_the_same_call_start_the_distill_when_they_end(tmp_path):
+    """skills_gpu.sh `NAME=distill:SKILL --teachers @A,B`: the DAgger run waits until runs A
+    and B of the same call have ended, then starts on a folder of links to their exports (the
+    run folder itself where a run left none), with its own time budget; the GPU setup scripts
+    and `python3` are stand-ins that log each launch."""
+    bench = tmp_path / "benchmarks"
+    bench.mkdir()
+    for f in ("skills_gpu.sh", "ckpt_carry.sh", "log_filter.awk"):
+        shutil.copy(AWK.parent / f, bench)
+    (bench / "gpu_setup.sh").write_text("mkdir -p $OUT\n")
+    (bench / "warp_setup.sh").write_text("warp_cache_out() { echo cache out; }\n")
+    fake = tmp_path / "bin" / "python3"
+    fake.parent.mkdir()
+    # logs "NAME start|end NS" and, for a distill, "NAME teacher T TARGET" and its command;
+    # a PPO run takes 1 s and writes an export when it is named in $EXPORTS
+    fake.write_text(
+        "#!/bin/bash\nout=''; teachers=''; cmd=\"$3 $4\"\n"
+        'for a in "$@"; do [ "$p" = --out ] && out=$a; [ "$p" = --teachers ] && teachers=$a\n'
+        '  [ "$p" = --dagger.max_seconds ] && cmd="$cmd $a"; p=$a; done\nn=$(basename $out)\necho "$n start $(date +%s%N)" >> "$LAUNCHES"\n'
+        'if [ -n "$teachers" ]; then echo "$n cmd $cmd" >> "$LAUNCHES"\n'
+        '  for t in $teachers/*; do echo "$n teacher $(basename $t) $(readlink $t)" >> "$LAUNCHES"\n'
+        "  done\nelse sleep 1\n"
+        '  case " $EXPORTS " in *" $n "*) mkdir -p $out/export; echo {} > $out/export/policy.json;; esac\n'
+        'fi\necho "$n end $(date +%s%N)" >> "$LAUNCHES"\n'
+    )  # fmt: skip
+    fake.chmod(0o755)
+    root = tmp_path / "skills"
+    env = {"PATH": f"{fake.parent}:/usr/bin:/bin", "OUT": str(tmp_path / "out"),
+           "SKILLS_ROOT": str(root), "LAUNCHES": str(tmp_path / "launches"), "EXPORTS": "a",
+           "STAGGER": "0", "EVAL_S": "5"}  # fmt: skip
+    subprocess.run(["bash", "benchmarks/skills_gpu.sh", "40",
+                    "d=distill:pick --teachers @a,b --dagger.buffer_k 10;a=pick;b=place"],
+                   cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   check=True)  # fmt: skip (its bundler's sleep outlives it)
+    log = [line.split() for line in (tmp_path / "launches").read_text().splitlines()]
+    t = {(r[0], r[1]): int(r[2]) for r in log if r[1] in ("start", "end")}
+    assert set(t) == {(n, e) for n in "abd" for e in ("start", "end")}
+    assert t["d", "start"] > max(t["a", "end"], t["b", "end"])  # listed first, started last
+    cmd = next(r[2:] for r in log if r[1] == "cmd")
+    assert cmd[:2] == ["distill", "pick"] and 0 < int(cmd[2]) < 40 - 5  # the call's time left
+    teachers = sorted(r[2:] for r in log if r[1] == "teacher")
+    assert teachers == [["a", str(root / "a" / "export")], ["b", str(root / "b")]]
+    assert (root / "d" / ".done").is_file() and (tmp_path / "out" / "skills.tar").is_file()

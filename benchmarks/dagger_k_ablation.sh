@@ -11,7 +11,8 @@
 # Usage (device tool, after the warp setup calls of benchmarks/README.md):
 #   bash benchmarks/dagger_k_ablation.sh SECONDS [K ...]      (default K: 1 10 100)
 #   env: TEACHERS (runs/kab: place capsule + cylinder), SKILL (place), B_OBJ (32), SGD_STEPS (32)
-#   e.g. TEACHERS=.teach/pick SKILL=pick (carry .teach: the pick box/cylinder/ellipsoid experts)
+#   e.g. TEACHERS=.teach/pick SKILL=pick (carry .teach: the pick box/cylinder/ellipsoid experts);
+#   EXTRA: more skills_gpu.sh specs run beside the ablation ("NAME=distill:SKILL ...;...")
 SECS=${1:-555}; shift
 KS=${*:-1 10 100}
 TEACHERS=${TEACHERS:-runs/kab}; SKILL=${SKILL:-place}; B_OBJ=${B_OBJ:-32}; SGD=${SGD_STEPS:-32}
@@ -23,4 +24,4 @@ C="$C --dagger.max_sgd_steps $SGD --dagger.epochs_per_iteration $SGD --dagger.ev
 C="$C --dagger.eval_every 0 --dagger.iterations 100000 --dagger.checkpoint_every 0"
 specs=""
 for k in $KS; do specs="$specs${specs:+;}k$k=distill:$SKILL $C --dagger.buffer_k $k"; done
-EVAL_S=${EVAL_S:-150} STAGGER=${STAGGER:-5} bash benchmarks/skills_gpu.sh $SECS "$specs"
+EVAL_S=${EVAL_S:-150} STAGGER=${STAGGER:-5} bash benchmarks/skills_gpu.sh $SECS "$specs${EXTRA:+;$EXTRA}"

@@ -302,3 +302,32 @@ def test_place_multi_object():
     s0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 8))
     assert np.all(np.isfinite(s0.obs)) and np.all(np.asarray(s0.data.userdata[:, 0]) >= 0)
     assert len(np.unique(np.asarray(s0.data.userdata[:, 0]))) >= 3
+
+
+def test_target_below_the_start_for_distillation(place_env):
+    """`target_xy_noise` >= 0 (ManipGen's; 0 in distillation): the target lies within that
+    radius of the held object's start xy, at the picking pose's height; the start states (and
+    their cache key) are the default config's."""
+    env = envs_mjx.make(
+        "place",
+        grasp_check=False,
+        num_clutter=1,
+        num_obstacles=1,
+        obstacle_prob=1.0,
+        grasp_candidates=64,
+        num_start_states=8,
+        target_xy_noise=0.05,
+    )
+    assert env._start_key() == place_env._start_key()
+    keys = jax.random.split(jax.random.PRNGKey(0), 16)
+    s = jax.jit(jax.vmap(env.reset))(keys)
+    s_pick = jax.jit(jax.vmap(place_env.reset))(keys)  # same keys: same start rows
+    held = np.asarray(s.data.qpos[:, env._obj_qadr : env._obj_qadr + 2])
+    np.testing.assert_allclose(held, np.asarray(s_pick.data.qpos[:, env._obj_qadr : env._obj_qadr + 2]))
+    off = np.linalg.norm(np.asarray(s.info["target_pos"][:, :2]) - held, axis=-1)
+    assert np.all(off <= 0.05 + 1e-6) and off.max() > 0.01, off
+    far = np.linalg.norm(np.asarray(s_pick.info["target_pos"][:, :2]) - held, axis=-1)
+    assert far.mean() > 0.03, far  # the picking pose: up to start_cube / 2 off in x and y
+    np.testing.assert_allclose(np.asarray(s.info["target_pos"][:, 2]),
+                               np.asarray(s_pick.info["target_pos"][:, 2]))  # fmt: skip
+    assert np.all(np.isfinite(np.asarray(s.obs)))

@@ -51,6 +51,16 @@ REWARD_TERMS = ("rest_keypoint", "grasp_offset", "dir_change")
 _START_FIELDS = ("qpos", "qvel", "target_pos", "target_quat", "grasp_pos", "grasp_rot", "oid")
 
 
+# Fields that only act in `reset` (not in making the start states): left out of the start
+# states' cache key, which thus stays the one of the configs before they existed.
+_RESET_ONLY = ("target_xy_noise",)
+
+
+def _start_fields(cfg) -> tuple:
+    names = [f.name for f in dataclasses.fields(cfg)]
+    return tuple(v for n, v in zip(names, dataclasses.astuple(cfg), strict=True) if n not in _RESET_ONLY)
+
+
 @dataclasses.dataclass(frozen=True)
 class PlaceConfig(PickConfig):
     """Configuration of the place skill (units: m, rad, s). Inherits pick's scene, control
@@ -85,6 +95,16 @@ class PlaceConfig(PickConfig):
         0.2, doc="side of the start cuboid around the picking pose (m)", low=0.0
     )
     start_lift: float = field(0.02, doc="lowest start height above the picking pose (m)", low=0.0)
+    target_xy_noise: float = field(
+        -1.0,
+        doc="where the object is to be set down: -1 = where it was picked (each start state's "
+        "picking pose, up to start_cube / 2 off in x and y); >= 0 = ManipGen's "
+        "(envs/franka_place.py): the held object's xy at the episode start plus an offset "
+        "uniform in a disc of this radius (m), so 0 = straight below the start. A wrist-camera "
+        "student cannot see a target elsewhere: distillation uses 0 "
+        "(experiments/manipgen/distill.py)",
+        low=-1.0,
+    )
     hand_clearance: float = field(
         0.15, doc="clutter/walls keep this xy distance from the start TCP (m)", low=0.0
     )
@@ -219,7 +239,7 @@ class PlaceEnv(PickEnv):
                     self.mj_model.nq,
                     self.mj_model.ngeom,
                     self.scene.source.name,
-                    dataclasses.astuple(cfg),
+                    _start_fields(cfg),
                     None if self.objects is None else self.objects.names,
                     mujoco.__version__,
                     2,  # 2: ramped close, per-object quotas
@@ -389,6 +409,13 @@ class PlaceEnv(PickEnv):
         oid = row["oid"] if self.objects is not None else None
         target = row["target_pos"]
         qpos = row["qpos"]
+        if cfg.target_xy_noise >= 0:  # ManipGen: below the held object's start xy (+ a disc)
+            held_xy = self._object_pose(qpos)[0][:2]
+            tk = jax.random.split(jax.random.fold_in(keys[1], 1))
+            direction = jax.random.normal(tk[0], (2,))
+            direction = direction / jnp.maximum(jnp.linalg.norm(direction), 1e-9)
+            radius_u = cfg.target_xy_noise * jnp.sqrt(jax.random.uniform(tk[1], ()))
+            target = target.at[:2].set(held_xy + radius_u * direction)
         tcp_xy = self.kin.fk(qpos[self.kin.qpos_adr])[0][:2]
         radius = self._row(self._obj_radius, oid)
 

@@ -12,6 +12,17 @@ from __future__ import annotations
 from typing import Any
 
 
+def env_defaults() -> dict[str, dict[str, Any]]:
+    """{skill: env config overrides of distillation}, applied over each teacher's own config
+    and under the user's `--env.FIELD` flags. place: the target straight below the held
+    object's start (ManipGen's DAgger setting, `target_xy_noise` 0; its PPO teachers learn
+    from an offset target they observe). A wrist-camera student cannot see a target elsewhere:
+    with the picking pose as the target (up to 0.1 m off in x and y) a place student stayed at
+    10-14 % (benchmarks/results/2026-12-25_dagger_pick_place_multi_h100.json), about the 12.6 %
+    share of starts that begin within the 4 cm success radius."""
+    return {"place": {"target_xy_noise": 0.0}}
+
+
 def presets() -> dict[str, dict[str, Any]]:
     """{preset: DaggerConfig overrides (dotted names reach network/augment/camera)}."""
     return {

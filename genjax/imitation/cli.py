@@ -2,7 +2,9 @@
 
 DIR (teachers) is one `genjax train` run directory or `genjax export` directory, or a folder
 of them (one object group per sub-directory). Each group's env is rebuilt from the config its
-expert was trained with (plus `--env.FIELD VALUE` overrides) and wrapped with the wrist camera.
+expert was trained with, then distillation's own env settings (`experiments.manipgen.distill.
+env_defaults`: place's target straight below the start), then `--env.FIELD VALUE` overrides,
+and wrapped with the wrist camera.
 Writes OUT/{config.json, metrics.jsonl, checkpoints/, curve.png, eval.json, export/}.
 """
 
@@ -94,7 +96,7 @@ def _distill(args, env_over: dict, dag_over: dict) -> int:
             raise ConfigError(f"teachers: {path} is a {skill!r} expert, not {args.skill!r}")
         env_cls = type(envs_mjx.default_config(skill))
         env_cfg = from_dict(env_cls, env_dict) if env_dict else envs_mjx.default_config(skill)
-        env_cfg = apply_overrides(env_cfg, env_over)
+        env_cfg = apply_overrides(env_cfg, {**exp.env_defaults().get(skill, {}), **env_over})
         env = StudentObsWrapper(envs_mjx.make(skill, config=env_cfg), cfg.camera)
         name = os.path.basename(os.path.normpath(path))
         groups.append(TeacherGroup(name, env, fn))

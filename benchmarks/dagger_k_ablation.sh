@@ -21,7 +21,7 @@ C="--teachers $TEACHERS --dagger.envs_per_group $B_OBJ --dagger.trajectories_per
 # epochs = SGD: at least SGD updates even when the buffer holds one batch (each epoch costs a
 # permutation of the whole buffer, so no more)
 C="$C --dagger.max_sgd_steps $SGD --dagger.epochs_per_iteration $SGD --dagger.eval_envs 64"
-C="$C --dagger.eval_every 0 --dagger.iterations 100000 --dagger.checkpoint_every 0"
+C="$C --dagger.eval_every 0 --dagger.iterations 100000 --dagger.checkpoint_every 10"
 specs=""
 for k in $KS; do specs="$specs${specs:+;}k$k=distill:$SKILL $C --dagger.buffer_k $k"; done
 EVAL_S=${EVAL_S:-150} STAGGER=${STAGGER:-5} bash benchmarks/skills_gpu.sh $SECS "$specs${EXTRA:+;$EXTRA}"

@@ -242,6 +242,9 @@ def test_checkpoint_resume_and_export(tmp_path, toy_run):
     assert r.metrics["env_steps"] == 3 * 32 * d.horizon  # iterations' steps, as before
     assert r.metrics["resume/refill_env_steps"] == 2 * 32 * d.horizon
     assert d.refill_collections(cfg, 20) == 8  # never more than a full buffer
+    # The refill is the iteration's own compiled program (collect-only by a traced flag):
+    # fresh, resumed and refilling runs share one executable (and persistent-cache entry).
+    assert d._iterate_jit._cache_size() == 1
     with pytest.raises(Exception, match="learning_rate"):
         train(groups, dataclasses.replace(cfg, learning_rate=1.0), dagger=d)
 

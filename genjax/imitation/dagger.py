@@ -18,6 +18,7 @@ directory or a `genjax export` directory.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -95,7 +96,8 @@ class DaggerConfig:
     max_seconds: float = field(
         0.0,
         doc="wall-clock budget: stop after the iteration that reaches this many seconds since "
-        "train() began (compile included), then evaluate and checkpoint (0 = no budget)",
+        "train() began (compile included), or that the next one, at the last one's duration, "
+        "would take past it; then evaluate and checkpoint (0 = no budget)",
         low=0.0,
     )
     seed: int = field(0, doc="PRNG seed", low=0)
@@ -333,8 +335,7 @@ class Dagger:
             )
         self.benvs = [_batched(g.env, self.horizon) for g in groups]
         self.optimizer = make_optimizer(config)
-        self.iterate = jax.jit(self._iterate, donate_argnums=(0, 1))
-        self.fill = jax.jit(self._fill, donate_argnums=(1,))
+        self._iterate_jit = jax.jit(self._iterate, donate_argnums=(0, 1))
         self.evaluate = jax.jit(self._evaluate)
 
     # -- state
@@ -378,18 +379,32 @@ class Dagger:
         traj = jax.tree.map(cat, *[o[1] for o in outs])
         return steps, traj, jnp.stack([o[2] for o in outs]), jnp.stack([o[3] for o in outs])
 
-    def _iterate(self, ts: DaggerState, buf: rb.TrajectoryBuffer):
+    def iterate(self, ts: DaggerState, buf: rb.TrajectoryBuffer, train: bool = True):
+        """One collection into the buffer, then (`train`) the SGD epochs and the iteration
+        count; `train=False` collects only (a resumed run's refill). Both are one compiled
+        program (a traced flag): a separate collection-only program compiled cold on every
+        resume (a resumed run's first iteration came 227-339 s after launch vs 85 s for a
+        fresh one on the same machine, benchmarks/results/2026-12-25_dagger_k_ablation_pick_h200.json)."""
+        return self._iterate_jit(ts, buf, jnp.asarray(train, bool))
+
+    def _iterate(self, ts: DaggerState, buf: rb.TrajectoryBuffer, train: jax.Array):
         rng, k_col, k_train = jax.random.split(ts.rng, 3)
         steps, traj, succ, ret = self.collect(ts.params, k_col)
         buf = rb.insert(buf, steps, traj)
-        ts, metrics = train_epochs(
-            ts.replace(rng=rng),
-            buf,
-            k_train,
+        fit = functools.partial(
+            train_epochs,
+            buf=buf,
+            key=k_train,
             student=self.student,
             optimizer=self.optimizer,
             config=self.config,
         )
+
+        def skip(t):
+            shapes = jax.eval_shape(fit, t)[1]
+            return t, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
+        ts, metrics = jax.lax.cond(train, fit, skip, ts.replace(rng=rng))
         label = steps["action"]
         metrics = {
             **metrics,
@@ -398,12 +413,7 @@ class Dagger:
             "buffer/trajectories": buf.count.astype(jnp.float32),
             "collect/action_abs": jnp.mean(jnp.abs(label)),
         }
-        return ts.replace(iteration=ts.iteration + 1), buf, metrics
-
-    def _fill(self, params: Any, buf: rb.TrajectoryBuffer, key: jax.Array):
-        """One collection into the buffer, no training (a resumed run's refill)."""
-        steps, traj, succ, _ = self.collect(params, key)
-        return rb.insert(buf, steps, traj), jnp.mean(succ)
+        return ts.replace(iteration=ts.iteration + train.astype(jnp.int32)), buf, metrics
 
     def refill_collections(self, config: DaggerConfig, done: int) -> int:
         """Collections `config.resume_refill` asks for after `done` iterations (-1: as many as
@@ -541,10 +551,10 @@ def train(
     k_held = jax.random.fold_in(k_eval, 0)  # the same held-out keys each time
     evaluate = d.evaluate.lower(ts.params, k_held).compile()
     refill_success = []  # inside the budget, like the iterations
-    refill_key = jax.random.fold_in(jax.random.PRNGKey(config.seed + 1), start)
-    for i in range(refill):
-        buf, succ = d.fill(ts.params, buf, jax.random.fold_in(refill_key, i))
-        refill_success.append(succ)
+    for _ in range(refill):
+        ts, buf, m = d.iterate(ts, buf, train=False)
+        refill_success.append(m["collect/student_success"])
+    t_it = time.perf_counter()
     for it in range(start, config.iterations):
         ts, buf, m = d.iterate(ts, buf)
         metrics = {k: float(v) for k, v in jax.device_get(m).items()}
@@ -557,7 +567,14 @@ def train(
             metrics["resume/refill_collections"] = float(refill)
             metrics["resume/refill_env_steps"] = float(refill * steps_per_it)
             metrics["resume/refill_student_success"] = float(jnp.mean(jnp.stack(refill_success)))
-        out_of_time = bool(config.max_seconds) and metrics["time/wall_s"] >= config.max_seconds
+        # Out of time when the next iteration would end past the budget (an iteration can
+        # take minutes on a shared GPU: a run stopping only once past it was killed by its
+        # caller's timeout mid-iteration, without a checkpoint, in the 2026-12-25 K ablation).
+        now = time.perf_counter()
+        it_s, t_it = now - t_it, now
+        out_of_time = bool(config.max_seconds) and (
+            metrics["time/wall_s"] + (it_s if it > start else 0.0) >= config.max_seconds
+        )
         last = it + 1 == config.iterations or out_of_time
         if (config.eval_every and (it + 1) % config.eval_every == 0) or last:
             ev = evaluate(ts.params, k_held)

@@ -9,7 +9,10 @@ student a fixed number of steps (`--learned.pick_steps`) from PSL's reach pose a
 this says how the student moves late in an MJX episode, where it trained.
 
     python benchmarks/student_settle.py --student DIR --teacher DIR [--worlds 16]
-        [--impl jax] [--json OUT]
+        [--impl jax] [--env FIELD=VALUE ...] [--json OUT]
+
+`--env` overrides the teacher's env config, e.g. `--env object_family=capsule`: the student
+on an object it was not trained on (the teacher's actions are then only a reference).
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ def main() -> int:
     p.add_argument("--worlds", type=int, default=16)
     p.add_argument("--impl", default="jax", choices=("jax", "warp"))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--env", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a field of the teacher's env config (repeatable)")  # fmt: skip
     p.add_argument("--json", default=None)
     a = p.parse_args()
 
@@ -38,7 +43,7 @@ def main() -> int:
     import numpy as np
 
     import envs_mjx
-    from envs_mjx.core.config import from_dict
+    from envs_mjx.core.config import apply_overrides, from_dict
     from envs_mjx.core.wrappers import EpisodeWrapper, VmapWrapper
     from envs_mjx.sensors import StudentObsWrapper
     from envs_mjx.sensors.student import student_image
@@ -46,6 +51,13 @@ def main() -> int:
 
     skill, env_dict, teacher = load_teacher(a.teacher)
     cfg = from_dict(type(envs_mjx.default_config(skill)), {**env_dict, "impl": a.impl})
+    over = {}
+    for item in a.env:
+        name, sep, value = item.partition("=")
+        if not sep:
+            p.error(f"--env {item}: expected FIELD=VALUE")
+        over[name] = value
+    cfg = apply_overrides(cfg, over)
     env = StudentObsWrapper(envs_mjx.make(skill, config=cfg), DaggerConfig().camera)
     horizon = int(env.episode_length)
     benv = VmapWrapper(EpisodeWrapper(env, horizon))
@@ -78,7 +90,7 @@ def main() -> int:
     marks = [t for t in (0, 5, 10, 20, 40, 60, 80, 100, horizon - 1) if t < horizon]
     res = {
         "student": os.path.abspath(a.student), "teacher": os.path.abspath(a.teacher),
-        "impl": a.impl, "worlds": a.worlds, "horizon": horizon, "ctrl_dt": cfg.ctrl_dt,
+        "impl": a.impl, "env_overrides": over, "worlds": a.worlds, "horizon": horizon, "ctrl_dt": cfg.ctrl_dt,
         "wall_s_incl_compile": round(wall, 1),
         "success_after_scripted_close_lift": float(success.mean()),
         "per_step": {str(t): {

@@ -107,29 +107,36 @@ def test_asset_sampling_benchmark_checks_threads_against_serial(tmp_path):
     assert json.loads(out.read_text())["rows"] == report["rows"]
 
 
+def _stub_gpu_scripts(tmp_path, scripts, python3: str):
+    """tmp_path/benchmarks with copies of `scripts` and stand-in GPU setup scripts, and
+    tmp_path/bin/python3 = the bash script `python3` (put bin first on PATH)."""
+    bench = tmp_path / "benchmarks"
+    bench.mkdir()
+    for f in scripts:
+        shutil.copy(AWK.parent / f, bench)
+    (bench / "gpu_setup.sh").write_text("mkdir -p $OUT\n")
+    (bench / "warp_setup.sh").write_text("warp_cache_out() { echo cache out; }\n")
+    fake = tmp_path / "bin" / "python3"
+    fake.parent.mkdir()
+    fake.write_text(python3)
+    fake.chmod(0o755)
+    return fake
+
+
 @pytest.mark.skipif(shutil.which("bash") is None or shutil.which("tar") is None, reason="no bash/tar")
 def test_resume_probe_second_call_only_resumes_probes_that_checkpointed(tmp_path):
     """warp_resume_probe.sh run again on the same machine (its first call cut by the time
     limit): a probe whose fresh leg left checkpoints only resumes; one without starts fresh.
     A `+norefcount` mode runs without warp's counted streams. The GPU setup scripts and
     `python3` are stand-ins that log each launch."""
-    bench = tmp_path / "benchmarks"
-    bench.mkdir()
-    shutil.copy(AWK.parent / "warp_resume_probe.sh", bench)
-    shutil.copy(AWK, bench)
-    (bench / "gpu_setup.sh").write_text("mkdir -p $OUT\n")
-    (bench / "warp_setup.sh").write_text("warp_cache_out() { echo cache out; }\n")
-    fake = tmp_path / "bin" / "python3"
-    fake.parent.mkdir()
     # logs "NAME fresh|resume MODE REFCOUNT"; a fresh leg checkpoints only when told to
-    fake.write_text(
+    fake = _stub_gpu_scripts(tmp_path, ("warp_resume_probe.sh", "log_filter.awk"),
         "#!/bin/bash\nout=''; leg=fresh\n"
         'while [ $# -gt 0 ]; do [ "$1" = --out ] && out=$2; [ "$1" = --resume ] && leg=resume\n'
         '  [ "$1" = --env.warp_graph_mode ] && mode=$2; shift; done\n'
         'echo "$(basename $out) $leg $mode $GENJAX_WARP_STREAM_REFCOUNT" >> "$LAUNCHES"\n'
         'case " $CKPT " in *" $(basename $out) "*) mkdir -p $out/checkpoints/5;; esac\n'
     )  # fmt: skip
-    fake.chmod(0o755)
     env = {"PATH": f"{fake.parent}:/usr/bin:/bin", "OUT": str(tmp_path / "out"),
            "PROBE_ROOT": str(tmp_path / "probe"), "LAUNCHES": str(tmp_path / "launches"),
            "CKPT": "a"}  # fmt: skip
@@ -327,17 +334,9 @@ def test_skills_gpu_teachers_of_the_same_call_start_the_distill_when_they_end(tm
     and B of the same call have ended, then starts on a folder of links to their exports (the
     run folder itself where a run left none), with its own time budget; the GPU setup scripts
     and `python3` are stand-ins that log each launch."""
-    bench = tmp_path / "benchmarks"
-    bench.mkdir()
-    for f in ("skills_gpu.sh", "ckpt_carry.sh", "log_filter.awk"):
-        shutil.copy(AWK.parent / f, bench)
-    (bench / "gpu_setup.sh").write_text("mkdir -p $OUT\n")
-    (bench / "warp_setup.sh").write_text("warp_cache_out() { echo cache out; }\n")
-    fake = tmp_path / "bin" / "python3"
-    fake.parent.mkdir()
     # logs "NAME start|end NS" and, for a distill, "NAME teacher T TARGET" and its command;
     # a PPO run takes 1 s and writes an export when it is named in $EXPORTS
-    fake.write_text(
+    fake = _stub_gpu_scripts(tmp_path, ("skills_gpu.sh", "ckpt_carry.sh", "log_filter.awk"),
         "#!/bin/bash\nout=''; teachers=''; cmd=\"$3 $4\"\n"
         'for a in "$@"; do [ "$p" = --out ] && out=$a; [ "$p" = --teachers ] && teachers=$a\n'
         '  [ "$p" = --dagger.max_seconds ] && cmd="$cmd $a"; p=$a; done\nn=$(basename $out)\necho "$n start $(date +%s%N)" >> "$LAUNCHES"\n'
@@ -347,7 +346,6 @@ def test_skills_gpu_teachers_of_the_same_call_start_the_distill_when_they_end(tm
         '  case " $EXPORTS " in *" $n "*) mkdir -p $out/export; echo {} > $out/export/policy.json;; esac\n'
         'fi\necho "$n end $(date +%s%N)" >> "$LAUNCHES"\n'
     )  # fmt: skip
-    fake.chmod(0o755)
     root = tmp_path / "skills"
     env = {"PATH": f"{fake.parent}:/usr/bin:/bin", "OUT": str(tmp_path / "out"),
            "SKILLS_ROOT": str(root), "LAUNCHES": str(tmp_path / "launches"), "EXPORTS": "a",

@@ -16,17 +16,14 @@ from envs_mjx.skills.place import REWARD_TERMS, _reward_grasp_offset, _reward_re
 B = 4
 
 
+# a small place env: unchecked grasps, one clutter capsule, one wall, 8 start states
+SMALL = dict(grasp_check=False, num_clutter=1, num_obstacles=1, obstacle_prob=1.0,
+             grasp_candidates=64, num_start_states=8)  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def place_env():
-    return envs_mjx.make(
-        "place",
-        grasp_check=False,
-        num_clutter=1,
-        num_obstacles=1,
-        obstacle_prob=1.0,
-        grasp_candidates=64,
-        num_start_states=8,
-    )
+    return envs_mjx.make("place", **SMALL)
 
 
 @pytest.fixture(scope="module")
@@ -308,16 +305,7 @@ def test_target_below_the_start_for_distillation(place_env):
     """`target_xy_noise` >= 0 (ManipGen's; 0 in distillation): the target lies within that
     radius of the held object's start xy, at the picking pose's height; the start states (and
     their cache key) are the default config's."""
-    env = envs_mjx.make(
-        "place",
-        grasp_check=False,
-        num_clutter=1,
-        num_obstacles=1,
-        obstacle_prob=1.0,
-        grasp_candidates=64,
-        num_start_states=8,
-        target_xy_noise=0.05,
-    )
+    env = envs_mjx.make("place", **SMALL, target_xy_noise=0.05)
     assert env._start_key() == place_env._start_key()
     keys = jax.random.split(jax.random.PRNGKey(0), 16)
     s = jax.jit(jax.vmap(env.reset))(keys)

@@ -286,6 +286,14 @@ def test_learned_policy_phases_and_action_mapping(skills_dir):
     dpos, grip, _ = pol(dict(obs, tcp=np.array([0.5, 0.0, 0.31])))  # lift 6 cm from 0.3
     np.testing.assert_allclose(dpos, [0, 0, 0.03])
     assert grip == L.CLOSED and len(pol.student_s) == 3
+    # motion_scale: the scene gets that share of the student's step; the log keeps the command
+    slow = L.LearnedLocalPolicy(sk, default_kinematics(), dataclasses.replace(cfg, motion_scale=0.15))
+    slow.reset("grasp")
+    dpos, _, new_rot = slow(obs)
+    np.testing.assert_allclose(dpos, 0.15 * 0.05 * a[:3], atol=1e-7)
+    np.testing.assert_allclose(new_rot, np.asarray(axis_angle_to_mat(0.15 * 0.05 * a[3:])) @ rot,
+                               atol=1e-6)  # fmt: skip
+    assert slow.log[-1]["commanded_m"] == [pytest.approx(0.05 * float(np.linalg.norm(a[:3])), abs=1e-4)]
 
 
 # ------------------------------------------------------------------ robosuite (slow)

@@ -84,6 +84,14 @@ class LearnedSkillsConfig:
     release_steps: int = field(5, doc="scripted release: open-gripper steps before rising", low=1)
     rise: float = field(0.02, doc="TCP rise per step after a release (m)", low=0.0)
     max_delta: float = field(0.03, doc="largest scripted TCP move per step (m)", low=1e-4)
+    motion_scale: float = field(
+        1.0,
+        doc="share of a student's commanded TCP step (translation and rotation) the scene "
+        "executes per step. In MJX the action is an impedance-controller target: a saturated "
+        "5 cm command moves the TCP ~0.25 cm per 60 Hz step, ~0.75 cm per 20 Hz scene step "
+        "(benchmarks/student_settle.py), so 0.15 emulates it; 1 sends the command as it is",
+        low=1e-3,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -329,9 +337,10 @@ class LearnedLocalPolicy:
         self.count += 1
         a = np.clip(a, -1.0, 1.0)
         rec["commanded_m"].append(round(float(sk.pos_scale * np.linalg.norm(a[:3])), 4))
-        new_rot = np.asarray(axis_angle_to_mat(sk.rot_scale * a[3:]), float) @ rot
+        m = self.cfg.motion_scale
+        new_rot = np.asarray(axis_angle_to_mat(m * sk.rot_scale * a[3:]), float) @ rot
         grip = CLOSED if self._holding(self.skill) else OPEN
-        return sk.pos_scale * a[:3], grip, new_rot
+        return m * sk.pos_scale * a[:3], grip, new_rot
 
     def _toward(self, d):
         n = float(np.linalg.norm(d))

@@ -230,6 +230,18 @@ def test_cli_rejects_unknown_task_and_unwired_skills(capsys):
     with pytest.raises(SystemExit):
         main(["--task", "robosuite:Lift", "--camera-size", "8"])
     assert "--camera-size: 8 pixels" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--task", "robosuite:Lift", "--timeout", "0"])
+    assert "--timeout 0: steps per stage" in capsys.readouterr().err
+
+
+def test_stage_timeout_is_the_tasks_unless_given():
+    """`genjax psl --timeout N` sets robosuite tasks' stage timeout too (it was ignored there);
+    without it each task keeps its own (Door 80, Lift the default 25)."""
+    lift, door = R.TASKS["Lift"], R.TASKS["Door"]
+    assert R.stage_timeout(lift) == S.STAGE_TIMEOUT == 25
+    assert R.stage_timeout(door) == door.stage_timeout == 80
+    assert R.stage_timeout(lift, 70) == 70 and R.stage_timeout(door, 30) == 30
 
 
 def test_run_renders_the_global_cameras_at_camera_size(monkeypatch):

@@ -3,8 +3,8 @@
     genjax psl --task tabletop-pick-place --episodes N [--backend cached|llm] [--seed S]
                [--neural-mp CKPT] [--timeout 25]
     genjax psl --task robosuite:<Task> --skills scripted|DIR --episodes N [--noise SIGMA]
-               [--missing-skills error|scripted] [--learned.FIELD V ...] [--video OUT.mp4]
-               [--json OUT]
+               [--missing-skills error|scripted] [--learned.FIELD V ...] [--timeout N]
+               [--video OUT.mp4] [--json OUT]
     genjax psl --show-plan TASK [--backend cached|llm]
 
 Runs the CPU PSL pipeline (plan -> sequence -> scripted local policy per stage) and prints
@@ -37,7 +37,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--backend", choices=("cached", "llm"), default="cached",
                    help="plans: thesis appendix cache, or GENJAX_LLM_* endpoint")  # fmt: skip
-    p.add_argument("--timeout", type=int, default=25, help="steps per stage before timing out")
+    p.add_argument("--timeout", type=int, default=None,
+                   help="steps per stage before timing out (default: 25; a robosuite task's "
+                   "own, e.g. NutAssembly 80)")  # fmt: skip
     p.add_argument("--neural-mp", default=None, help="Neural MP export/run dir for reaching")
     p.add_argument("--show-plan", metavar="TASK", help="print the parsed plan of TASK and exit")
     p.add_argument("--skills", default="scripted",
@@ -62,6 +64,8 @@ def main(argv: list[str]) -> int:
                           "pruned": [[x.step.target, x.step.condition, x.reason]
                                      for x in out.pruned]}))  # fmt: skip
         return 0
+    if a.timeout is not None and a.timeout < 1:
+        p.error(f"--timeout {a.timeout}: steps per stage must be at least 1")
     if a.task.startswith("robosuite:"):
         from envs_mjx.core.config import ConfigError
         from genjax.deploy.plan import robosuite_scene as R
@@ -79,7 +83,7 @@ def main(argv: list[str]) -> int:
             out = R.run(name, a.episodes, a.seed, a.noise, a.skills, a.video, a.backend,
                         log=lambda m: print(m, file=sys.stderr),
                         camera_size=a.camera_size, missing_skills=a.missing_skills,
-                        learned=learned)  # fmt: skip
+                        learned=learned, timeout=a.timeout)  # fmt: skip
         except (NotImplementedError, ConfigError) as e:
             p.error(str(e))
         text = json.dumps(out)
@@ -93,7 +97,7 @@ def main(argv: list[str]) -> int:
         p.error(f"--task {a.task!r}: tabletop-pick-place or robosuite:<Task>")
     from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
 
-    pipe = PSLPipeline(TabletopScene(), task=a.task, backend=a.backend, timeout=a.timeout,
+    pipe = PSLPipeline(TabletopScene(), task=a.task, backend=a.backend, timeout=a.timeout or 25,
                        neural_mp=a.neural_mp)  # fmt: skip
     reports = [pipe.run_episode(a.seed + i) for i in range(a.episodes)]
     print(json.dumps({

@@ -1251,13 +1251,21 @@ class RobosuiteScene:
         self.env.close()
 
 
-def pipeline(scene: RobosuiteScene, policy, backend: str = "cached", noise: float = 0.0):
-    """The PSL pipeline `run` (`genjax psl --task robosuite:...`) steps `scene` with: the
-    task's stage timeout, start-state rises and goal rises."""
+def stage_timeout(spec: RobosuiteTask, timeout: int | None = None) -> int:
+    """Steps per stage of a task (`TASKS[name]`): `timeout` when given, else the task's own
+    (`RobosuiteTask.stage_timeout`), else the default (25)."""
     from envs_mjx.core import stages as S
+
+    return int(timeout or spec.stage_timeout or S.STAGE_TIMEOUT)
+
+
+def pipeline(scene: RobosuiteScene, policy, backend: str = "cached", noise: float = 0.0,
+             timeout: int | None = None):
+    """The PSL pipeline `run` (`genjax psl --task robosuite:...`) steps `scene` with: the
+    task's stage timeout (or `timeout`), start-state rises and goal rises."""
     from genjax.deploy.plan.pipeline import PSLPipeline
 
-    timeout = scene.spec.stage_timeout or S.STAGE_TIMEOUT
+    timeout = stage_timeout(scene.spec, timeout)
     # nut tasks: after a place the open fingers straddle the peg (its top ~10 cm up)
     retreat = 5 if scene.spec.nuts else 3
     return PSLPipeline(scene, policy, backend=backend, noise=noise, retreat=retreat,
@@ -1267,14 +1275,14 @@ def pipeline(scene: RobosuiteScene, policy, backend: str = "cached", noise: floa
 def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str = "scripted",
         video: str | None = None, backend: str = "cached", log=None,
         camera_size: int = 0, missing_skills: str = "error",
-        learned=None) -> dict:  # fmt: skip
+        learned=None, timeout: int | None = None) -> dict:  # fmt: skip
     """`episodes` PSL episodes of robosuite:`task` (sequentially, one peer process); returns
     the JSON-able summary `genjax psl` prints. `camera_size` > 0: the global cameras render
     that many pixels square instead of `RobosuiteSceneConfig.image` (the stage checks' point
     counts were tuned at 128). `missing_skills` "scripted": stages whose skill has no student
     in `skills` run the scripted policy (`learned_skills.MixedLocalPolicy`; each episode's
     `stage_policies` says which ran). `learned`: a `learned_skills.LearnedSkillsConfig` for
-    the students (default: its defaults)."""
+    the students (default: its defaults). `timeout`: steps per stage (default: the task's)."""
     import time
 
     from genjax.deploy.replay import _VideoWriter
@@ -1303,7 +1311,7 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
             if rest:
                 policy = L.MixedLocalPolicy(policy, scripted_policy(task))
                 label += f" + scripted ({', '.join(rest)})"
-        pipe = pipeline(scene, policy, backend, noise)
+        pipe = pipeline(scene, policy, backend, noise, timeout)
         reports, logs, stage_policies, t0 = [], [], [], time.perf_counter()
         for i in range(episodes):
             scene.record, scene.video_frames = bool(video) and i == 0, []
@@ -1326,7 +1334,7 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
         scene.close()
     out = {
         "task": f"robosuite:{task}", "episodes": episodes, "seed": seed, "noise_sigma": noise,
-        "camera_size": list(cfg.image),
+        "camera_size": list(cfg.image), "stage_timeout": pipe.timeout,
         "local_policy": label,
         **({"learned_skills_config": dataclasses.asdict(students.cfg)} if loaded else {}),
         "success_rate": sum(r.success for r in reports) / len(reports),

@@ -39,7 +39,7 @@ def main(argv: list[str]) -> int:
                    help="plans: thesis appendix cache, or GENJAX_LLM_* endpoint")  # fmt: skip
     p.add_argument("--timeout", type=int, default=None,
                    help="steps per stage before timing out (default: 25; a robosuite task's "
-                   "own, e.g. NutAssembly 80)")  # fmt: skip
+                   "own, e.g. Door 80)")  # fmt: skip
     p.add_argument("--neural-mp", default=None, help="Neural MP export/run dir for reaching")
     p.add_argument("--show-plan", metavar="TASK", help="print the parsed plan of TASK and exit")
     p.add_argument("--skills", default="scripted",

@@ -43,7 +43,7 @@ def main() -> int:
     import numpy as np
 
     import envs_mjx
-    from envs_mjx.core.config import apply_overrides, from_dict
+    from envs_mjx.core.config import apply_overrides, from_dict, parse_assignments
     from envs_mjx.core.wrappers import EpisodeWrapper, VmapWrapper
     from envs_mjx.sensors import StudentObsWrapper
     from envs_mjx.sensors.student import student_image
@@ -51,12 +51,7 @@ def main() -> int:
 
     skill, env_dict, teacher = load_teacher(a.teacher)
     cfg = from_dict(type(envs_mjx.default_config(skill)), {**env_dict, "impl": a.impl})
-    over = {}
-    for item in a.env:
-        name, sep, value = item.partition("=")
-        if not sep:
-            p.error(f"--env {item}: expected FIELD=VALUE")
-        over[name] = value
+    over = parse_assignments(a.env, "--env")
     cfg = apply_overrides(cfg, over)
     env = StudentObsWrapper(envs_mjx.make(skill, config=cfg), DaggerConfig().camera)
     horizon = int(env.episode_length)

@@ -367,3 +367,29 @@ def test_dagger_on_pick_with_rendering(pick_env, tmp_path):
     assert np.isfinite(res.metrics["train/loss"])
     assert res.metrics["buffer/trajectories"] == 4
     assert 0.0 <= res.metrics["eval/teacher_success"] <= 1.0
+
+
+def test_distill_env_config_puts_the_place_target_below_the_start():
+    """`genjax distill`'s env per group: the teacher's config, then distillation's settings
+    (place: `target_xy_noise` 0), then the user's `--env.FIELD` overrides; other skills keep
+    their teacher's config."""
+    from genjax.imitation.cli import distill_env_config
+
+    assert distill_env_config("place", {"target_xy_noise": -1.0}, {}).target_xy_noise == 0.0
+    assert distill_env_config("place", None, {"target_xy_noise": "0.05"}).target_xy_noise == 0.05
+    assert distill_env_config("pick", {"num_clutter": 2}, {}).num_clutter == 2
+
+
+def test_max_seconds_stops_before_an_iteration_that_would_overrun(toy_run, monkeypatch):
+    """With every clock read 5 s after the last, iterations take 10 s: a 25 s budget stops
+    after iteration 2 (20 s + the next 10 s > 25 s), not after iteration 3, past it."""
+    import genjax.imitation.dagger as dg
+
+    d = toy_run[0]
+    ticks = iter(range(5, 10_000, 5))
+    fake = type("Clock", (), {"perf_counter": staticmethod(lambda: float(next(ticks)))})
+    monkeypatch.setattr(dg, "time", fake)
+    res = train(d.groups, dataclasses.replace(TOY, iterations=6, max_seconds=25.0, eval_every=0),
+                dagger=d)  # fmt: skip
+    assert [h["iteration"] for h in res.history] == [1, 2]
+    assert res.history[-1]["time/wall_s"] == 20.0

@@ -66,11 +66,24 @@ def main(argv: list[str]) -> int:
         return 2
 
 
+def distill_env_config(skill: str, env_dict: dict | None, env_over: dict):
+    """A group's env config: its teacher's (`env_dict`; None: the skill's defaults), then
+    distillation's own settings (`experiments.manipgen.distill.env_defaults`), then the
+    user's `--env.FIELD` overrides (`env_over`)."""
+    import envs_mjx
+    from envs_mjx.core.config import apply_overrides, from_dict
+    from experiments.manipgen import distill as exp
+
+    base = envs_mjx.default_config(skill)
+    cfg = from_dict(type(base), env_dict) if env_dict else base
+    return apply_overrides(cfg, {**exp.env_defaults().get(skill, {}), **env_over})
+
+
 def _distill(args, env_over: dict, dag_over: dict) -> int:
     import jax
 
     import envs_mjx
-    from envs_mjx.core.config import ConfigError, apply_overrides, from_dict, to_dict
+    from envs_mjx.core.config import ConfigError, apply_overrides, to_dict
     from envs_mjx.sensors import StudentObsWrapper
     from experiments.manipgen import distill as exp
     from genjax.atomic import write_json
@@ -94,9 +107,7 @@ def _distill(args, env_over: dict, dag_over: dict) -> int:
         skill, env_dict, fn = load_teacher(path)
         if skill != args.skill:
             raise ConfigError(f"teachers: {path} is a {skill!r} expert, not {args.skill!r}")
-        env_cls = type(envs_mjx.default_config(skill))
-        env_cfg = from_dict(env_cls, env_dict) if env_dict else envs_mjx.default_config(skill)
-        env_cfg = apply_overrides(env_cfg, {**exp.env_defaults().get(skill, {}), **env_over})
+        env_cfg = distill_env_config(skill, env_dict, env_over)
         env = StudentObsWrapper(envs_mjx.make(skill, config=env_cfg), cfg.camera)
         name = os.path.basename(os.path.normpath(path))
         groups.append(TeacherGroup(name, env, fn))

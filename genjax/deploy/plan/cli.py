@@ -95,9 +95,10 @@ def main(argv: list[str]) -> int:
         p.error(f"--learned.{next(iter(learned_over))}: robosuite tasks with --skills DIR only")
     if a.task != "tabletop-pick-place":
         p.error(f"--task {a.task!r}: tabletop-pick-place or robosuite:<Task>")
+    from envs_mjx.core.stages import STAGE_TIMEOUT
     from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
 
-    pipe = PSLPipeline(TabletopScene(), task=a.task, backend=a.backend, timeout=a.timeout or 25,
+    pipe = PSLPipeline(TabletopScene(), task=a.task, backend=a.backend, timeout=a.timeout or STAGE_TIMEOUT,
                        neural_mp=a.neural_mp)  # fmt: skip
     reports = [pipe.run_episode(a.seed + i) for i in range(a.episodes)]
     print(json.dumps({

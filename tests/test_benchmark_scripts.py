@@ -363,3 +363,67 @@ def test_skills_gpu_teachers_of_the_same_call_start_the_distill_when_they_end(tm
     teachers = sorted(r[2:] for r in log if r[1] == "teacher")
     assert teachers == [["a", str(root / "a" / "export")], ["b", str(root / "b")]]
     assert (root / "d" / ".done").is_file() and (tmp_path / "out" / "skills.tar").is_file()
+
+
+@pytest.mark.skipif(shutil.which("awk") is None, reason="no awk")
+def test_dagger_k_ablation_runs_one_distill_per_k_and_the_extra_specs(tmp_path):
+    """dagger_k_ablation.sh: one `distill SKILL` per K with the same B and SGD steps for every
+    K (only `--dagger.buffer_k` differs), trajectories per object = B x the teacher folders, and
+    `EXTRA` specs launched beside them through skills_gpu.sh (stand-in `python3` logs them)."""
+    fake = _stub_gpu_scripts(tmp_path, ("dagger_k_ablation.sh", "skills_gpu.sh", "ckpt_carry.sh",
+                                        "log_filter.awk"),
+        '#!/bin/bash\nout=""; p=""\nfor a in "$@"; do [ "$p" = --out ] && out=$a; p=$a; done\n'
+        'echo "$(basename $out) $*" >> "$LAUNCHES"\n'
+    )  # fmt: skip
+    for obj in ("box", "cylinder", "ellipsoid"):
+        (tmp_path / "teach" / obj).mkdir(parents=True)
+    env = {"PATH": f"{fake.parent}:/usr/bin:/bin", "OUT": str(tmp_path / "out"),
+           "SKILLS_ROOT": str(tmp_path / "skills"), "LAUNCHES": str(tmp_path / "launches"),
+           "TEACHERS": "teach", "SKILL": "pick", "B_OBJ": "8", "SGD_STEPS": "4", "EVAL_S": "5",
+           "STAGGER": "0",
+           "EXTRA": "pl=distill:place --teachers other"}  # fmt: skip
+    subprocess.run(["bash", "benchmarks/dagger_k_ablation.sh", "30", "1", "100"], cwd=tmp_path,
+                   env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)  # fmt: skip
+    runs = {r.split()[0]: r.split()[1:] for r in (tmp_path / "launches").read_text().splitlines()}
+    assert set(runs) == {"k1", "k100", "pl"}
+
+    def flag(argv, name):
+        return argv[argv.index(name) + 1]
+
+    for k in ("1", "100"):
+        argv = runs["k" + k]
+        assert argv[:2] == ["-m", "genjax.cli"] and argv[2:4] == ["distill", "pick"]
+        assert flag(argv, "--dagger.buffer_k") == k and flag(argv, "--teachers") == "teach"
+        assert flag(argv, "--dagger.envs_per_group") == "8"
+        assert flag(argv, "--dagger.trajectories_per_object") == "24"  # 8 x 3 teacher folders
+        assert flag(argv, "--dagger.max_sgd_steps") == flag(argv, "--dagger.epochs_per_iteration") == "4"
+    assert runs["pl"][2:4] == ["distill", "place"] and flag(runs["pl"], "--teachers") == "other"
+    assert "--dagger.buffer_k" not in runs["pl"]
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="no bash")
+def test_warp_gpu_orders_the_runs_and_skips_the_baselines_told_to(tmp_path):
+    """warp_gpu.sh: warp at the first size, the impl="jax" baseline, warp at the other sizes,
+    then Playground on warp; `JAX_S=0` / `PG_S=0` skip those baselines (stand-in `python3`)."""
+    fake = _stub_gpu_scripts(tmp_path, ("warp_gpu.sh",),
+        '#!/bin/bash\nimpl=jax; n=""; p=""\nfor a in "$@"; do [ "$p" = --env.impl ] && impl=$a\n'
+        '  [ "$p" = --num-envs ] && n=$a; p=$a; done\n'
+        'case "$*" in *playground_anchor*) echo "pg $1 $2 $NS" >> "$LAUNCHES";; *genjax.cli*)\n'
+        '  echo "$impl $n" >> "$LAUNCHES";; esac\n'
+    )  # fmt: skip
+    (tmp_path / "benchmarks" / "warp_setup.sh").write_text("WARP_READY=1\nwarp_cache_out() { :; }\n")
+    env = {"PATH": f"{fake.parent}:/usr/bin:/bin", "OUT": str(tmp_path / "out"),
+           "LAUNCHES": str(tmp_path / "launches")}  # fmt: skip
+
+    def call(**extra):
+        subprocess.run(["bash", "benchmarks/warp_gpu.sh", "1024,4096"], cwd=tmp_path,
+                       env={**env, **extra}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       check=True)  # fmt: skip
+        runs = (tmp_path / "launches").read_text().splitlines()
+        (tmp_path / "launches").unlink()
+        return runs
+
+    pg = "pg benchmarks/playground_anchor.py warp 1024,4096"
+    assert call() == ["warp 1024", "jax 1024", "warp 4096", pg]
+    assert call(JAX_S="0", PG_NS="4096") == ["warp 1024", "warp 4096", pg.replace("1024,", "")]
+    assert call(JAX_S="0", PG_S="0") == ["warp 1024", "warp 4096"]

@@ -87,9 +87,10 @@ class LearnedSkillsConfig:
     motion_scale: float = field(
         1.0,
         doc="share of a student's commanded TCP step (translation and rotation) the scene "
-        "executes per step. In MJX the action is an impedance-controller target: a saturated "
-        "5 cm command moves the TCP ~0.25 cm per 60 Hz step, ~0.75 cm per 20 Hz scene step "
-        "(benchmarks/student_settle.py), so 0.15 emulates it; 1 sends the command as it is",
+        "executes per step. In MJX the action is an impedance-controller target: a held "
+        "command moves the TCP 8-10 % of it per 60 Hz step, robosuite's OSC 26-39 % per 20 Hz "
+        "step, so 0.22-0.38 matches a student step to MJX's (benchmarks/tcp_response.py); "
+        "1 sends the command as it is",
         low=1e-3,
     )
 

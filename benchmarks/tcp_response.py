@@ -44,11 +44,13 @@ def mjx_rows(commands, steps: int, worlds: int, impl: str) -> dict:
     def run(key, a):
         s = env.reset(key)
 
-        def body(s, _):
-            s2 = env.policy_step(s, a)
-            return s2, jnp.linalg.norm(tcp(s2) - tcp(s))
+        def body(carry, _):
+            s, p = carry
+            s = env.policy_step(s, a)
+            q = tcp(s)
+            return (s, q), jnp.linalg.norm(q - p)
 
-        return jax.lax.scan(body, s, (), steps)[1]
+        return jax.lax.scan(body, (s, tcp(s)), (), steps)[1]
 
     batched = jax.jit(jax.vmap(run, in_axes=(0, None)))
     keys = jax.random.split(jax.random.PRNGKey(0), worlds)
@@ -62,9 +64,10 @@ def mjx_rows(commands, steps: int, worlds: int, impl: str) -> dict:
 
 
 def robosuite_rows(commands, steps: int, task: str, scale: float, motion_scale: float) -> dict:
-    """The same through the robosuite scene the learned skills run in: each 20 Hz step sends
-    `motion_scale x u x scale` m along the axis (the adapter's `_student` -> `move_tcp`)."""
-    from genjax.deploy.plan.learned_skills import OPEN
+    """The same through the robosuite scene the learned skills run in: each 20 Hz step
+    executes the student action u along the axis as the adapter does
+    (`learned_skills.student_tcp_step` -> `RobosuiteScene.move_tcp`)."""
+    from genjax.deploy.plan.learned_skills import OPEN, student_tcp_step
     from genjax.deploy.plan.robosuite_scene import RobosuiteScene
 
     scene = RobosuiteScene(task, seed=0)
@@ -74,10 +77,11 @@ def robosuite_rows(commands, steps: int, task: str, scale: float, motion_scale: 
         for u in commands:
             for name, d in AXES.items():
                 scene.reset(0)
-                dpos = motion_scale * u * scale * np.asarray(d)
+                action = np.concatenate([u * np.asarray(d), np.zeros(3)])
+                dpos, _ = student_tcp_step(action, scale, 0.0, motion_scale, np.eye(3))
                 per_step, p = [], np.asarray(scene.tcp(), float)
                 for _ in range(steps):
-                    scene.move_tcp(dpos, OPEN, None)
+                    scene.move_tcp(dpos, OPEN, None)  # rotation held (no turn commanded)
                     q = np.asarray(scene.tcp(), float)
                     per_step.append(float(np.linalg.norm(q - p)))
                     p = q
@@ -99,6 +103,18 @@ def _row(u: float, axis: str, per_step: np.ndarray, commanded_m: float) -> dict:
     }
 
 
+def matching_scales(mjx: list[dict], robosuite: list[dict], motion_scale: float) -> dict:
+    """Per command and axis ("U/AXIS"): the motion_scale at which robosuite's steady step
+    equals MJX's, from rows measured at `motion_scale` (the response taken as linear in it)."""
+    out = {}
+    for m, r in zip(mjx, robosuite, strict=True):
+        if (m["command"], m["axis"]) != (r["command"], r["axis"]):
+            raise ValueError(f"rows: {m['command']}/{m['axis']} vs {r['command']}/{r['axis']}")
+        ratio = m["steady_m_per_step"] / max(r["steady_m_per_step"], 1e-12)
+        out[f"{m['command']}/{m['axis']}"] = round(motion_scale * ratio, 4)
+    return out
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--commands", type=float, nargs="+", default=[0.1, 0.3, 1.0],
@@ -118,12 +134,9 @@ def main() -> int:
     if not a.skip_robosuite:
         scale = res["mjx"]["pos_scale_m"]
         res["robosuite"] = robosuite_rows(a.commands, a.steps, a.task, scale, a.motion_scale)
-        # motion_scale at which robosuite's steady step equals MJX's, per command and axis
-        res["matching_motion_scale"] = {
-            f"{m['command']}/{m['axis']}": round(
-                a.motion_scale * m["steady_m_per_step"] / max(r["steady_m_per_step"], 1e-12), 4)
-            for m, r in zip(res["mjx"]["rows"], res["robosuite"]["rows"], strict=True)
-        }  # fmt: skip
+        res["matching_motion_scale"] = matching_scales(
+            res["mjx"]["rows"], res["robosuite"]["rows"], a.motion_scale
+        )
     res["wall_s"] = round(time.time() - t0, 1)
     brief = {k: v for k, v in res.items() if k not in ("mjx", "robosuite")}
     for side in ("mjx", "robosuite"):

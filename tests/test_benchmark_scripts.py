@@ -427,3 +427,40 @@ def test_warp_gpu_orders_the_runs_and_skips_the_baselines_told_to(tmp_path):
     assert call() == ["warp 1024", "jax 1024", "warp 4096", pg]
     assert call(JAX_S="0", PG_NS="4096") == ["warp 1024", "warp 4096", pg.replace("1024,", "")]
     assert call(JAX_S="0", PG_S="0") == ["warp 1024", "warp 4096"]
+
+
+def test_tcp_response_steady_share_and_matching_scale():
+    """tcp_response.py: a row's steady step is the mean of its second half; the matching
+    motion_scale is the measured scale x MJX's steady step / robosuite's, per command and
+    axis, and rows of other commands are refused."""
+    import numpy as np
+
+    tr = _load("tcp_response")
+    row = tr._row(0.5, "up", np.array([0.0, 0.001, 0.002, 0.002]), 0.025)
+    assert row["steady_m_per_step"] == 0.002 and row["steady_share_of_command"] == 0.08
+    fast = tr._row(0.5, "up", np.array([0.01, 0.01]), 0.025)  # robosuite: 5x MJX's step
+    assert tr.matching_scales([row], [fast], 0.5) == {"0.5/up": 0.1}
+    with pytest.raises(ValueError, match="rows"):
+        tr.matching_scales([row], [tr._row(1.0, "up", np.array([0.01]), 0.05)], 1.0)
+
+
+@pytest.mark.slow
+def test_place_expert_blind_policy_needs_the_target_below_the_start():
+    """place_expert.py --policy blind (the held object lowered over its own start): it
+    succeeds with the target below the start (target_xy_noise 0) and, with the picking-pose
+    target, only where that target lies within the success radius of the start."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    pe = _load("place_expert")
+    small = dict(impl="jax", grasp_check=False, num_clutter=1, num_obstacles=1,
+                 grasp_candidates=64, num_start_states=8)  # fmt: skip
+    a = SimpleNamespace(policy="blind", worlds=8, steps=0, states=8, object_family="box",
+                        impl="jax")  # fmt: skip
+    below = pe.run(a, {**small, "target_xy_noise": 0.0})
+    assert below["success"] >= 0.75 and below["target_within_success_xy_of_start"] == 1.0
+    pose = pe.run(a, {**small, "target_xy_noise": -1.0})
+    ep = pose["per_episode"]
+    far = np.asarray(ep["target_from_start_m"]) > 0.04 + 0.01
+    assert far.any() and not np.asarray(ep["success"])[far].any()

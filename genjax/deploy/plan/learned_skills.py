@@ -89,7 +89,7 @@ class LearnedSkillsConfig:
         doc="share of a student's commanded TCP step (translation and rotation) the scene "
         "executes per step. In MJX the action is an impedance-controller target: a held "
         "command moves the TCP 8-10 % of it per 60 Hz step, robosuite's OSC 26-39 % per 20 Hz "
-        "step, so 0.22-0.38 matches a student step to MJX's (benchmarks/tcp_response.py); "
+        "step, so ~0.25 matches a student step to MJX's (benchmarks/tcp_response.py); "
         "1 sends the command as it is",
         low=1e-3,
     )
@@ -275,6 +275,17 @@ class StudentObsBuilder:
 # ----------------------------------------------------------------------------- policy
 
 
+def student_tcp_step(a, pos_scale: float, rot_scale: float, motion_scale: float, rot):
+    """What the scene executes for a student action `a` [6] in [-1, 1]: the TCP translation
+    [3] (m, base frame) and the new TCP rotation [3, 3] (`rot` turned by the base-frame
+    axis-angle), both `motion_scale` of the command (`LearnedSkillsConfig.motion_scale`)."""
+    from envs_mjx.robots.panda.kinematics import axis_angle_to_mat
+
+    a = np.asarray(a, float)
+    turn = np.asarray(axis_angle_to_mat(motion_scale * rot_scale * a[3:]), float)
+    return motion_scale * pos_scale * a[:3], turn @ np.asarray(rot, float)
+
+
 class LearnedLocalPolicy:
     """PSL `LocalPolicy` over exported students. Per stage it runs `skills_for(condition,
     handle)` in order: a skill's student for its `*_steps`, then its scripted gripper phase
@@ -321,7 +332,6 @@ class LearnedLocalPolicy:
         return self._scripted(obs, rot)
 
     def _student(self, obs: dict, rot: np.ndarray):
-        from envs_mjx.robots.panda.kinematics import axis_angle_to_mat
         from envs_mjx.sensors.student import student_image
 
         sk, w = self.skills[self.skill], obs["wrist"]
@@ -338,10 +348,9 @@ class LearnedLocalPolicy:
         self.count += 1
         a = np.clip(a, -1.0, 1.0)
         rec["commanded_m"].append(round(float(sk.pos_scale * np.linalg.norm(a[:3])), 4))
-        m = self.cfg.motion_scale
-        new_rot = np.asarray(axis_angle_to_mat(m * sk.rot_scale * a[3:]), float) @ rot
+        dpos, new_rot = student_tcp_step(a, sk.pos_scale, sk.rot_scale, self.cfg.motion_scale, rot)
         grip = CLOSED if self._holding(self.skill) else OPEN
-        return m * sk.pos_scale * a[:3], grip, new_rot
+        return dpos, grip, new_rot
 
     def _toward(self, d):
         n = float(np.linalg.norm(d))

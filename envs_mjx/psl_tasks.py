@@ -24,7 +24,8 @@ ends; `success` = every stage's condition was met.
 Sequencing (traced, no host round-trip): at reset and at every stage advance the arm is set to
 a pre-pose `approach_height` above the next stage's target (gripper down, yawed to the
 object), solved by `PandaKinematics.ik` from the current joints, qvel zeroed; +-`approach_noise`
-models the Sequencing Module's pose-estimation error. This is a teleport, the MJX stand-in for
+models the Sequencing Module's pose-estimation error, and `pose_noise` adds the thesis'
+pose-noise ablation (Gaussian, std sigma, kept `POSE_NOISE_CLEARANCE` above the target). This is a teleport, the MJX stand-in for
 the thesis' motion planner reaching q_target (the learner never sees the path). After a met
 grasp the object is carried by the same rigid transform as the TCP (the planner treats the
 grasped object as part of the robot), so a held object stays held exactly; after a timed-out
@@ -83,6 +84,11 @@ from envs_mjx.robots.panda.model import FINGER_MAX
 from envs_mjx.skills import _tabletop as tt
 
 GRASP, PLACE = 0, 1
+#: `pose_noise` never lowers the pre-pose below this height (m) over the stage target (the
+#: grasp point / the held object's place point): a teleport into the object or the plate would
+#: start the stage in penetration (the CPU pipeline likewise keeps a noisy pre-grasp above the
+#: object's top).
+POSE_NOISE_CLEARANCE = 0.04
 #: Reward terms in summation order (the reward is their sum in this order; dicts that went
 #: through a pytree come back key-sorted, so the order is fixed here).
 _TERMS = ("reach", "grasp", "lift", "carry", "place", "release", "bonus")
@@ -101,6 +107,13 @@ class PslTaskConfig(PandaTaskConfig):
     )
     approach_noise: float = field(
         0.01, doc="uniform +- xyz error of the sequenced pre-pose (pose estimate, m)", low=0.0
+    )
+    pose_noise: float = field(
+        0.0,
+        doc="std (m) of Gaussian noise on the sequenced pre-pose position, on top of "
+        "approach_noise (the thesis' pose-noise ablation, sigma 0.01 / 0.025 / 0.1 / 0.5 on "
+        "RS-Can); the noisy pre-pose never drops below 4 cm over the stage target",
+        low=0.0,
     )
     ik_iters: int = field(40, doc="damped-least-squares IK iterations per sequencing", low=1)
     object_noise: float = field(
@@ -341,7 +354,13 @@ class _PslTask(PandaTableTask):
         pos = jnp.where(kind == GRASP, g_pos, p_pos)
         rot = jnp.where(kind == GRASP, down, p_rot)
         n = cfg.approach_noise
-        return pos + jax.random.uniform(key, (3,), minval=-n, maxval=n), rot
+        noisy = pos + jax.random.uniform(key, (3,), minval=-n, maxval=n)
+        if cfg.pose_noise > 0:  # static: the default keeps its RNG stream and program
+            eps = cfg.pose_noise * jax.random.normal(jax.random.fold_in(key, 1), (3,))
+            floor = pos[2] - cfg.approach_height + POSE_NOISE_CLEARANCE
+            noisy = noisy + eps
+            noisy = noisy.at[2].set(jnp.maximum(noisy[2], floor))
+        return noisy, rot
 
     def sequence(self, data, stage, key, held):
         """Moves the arm to `stage`'s pre-pose (IK, teleport, qvel zeroed); a `held` object

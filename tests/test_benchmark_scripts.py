@@ -402,6 +402,30 @@ def test_dagger_k_ablation_runs_one_distill_per_k_and_the_extra_specs(tmp_path):
 
 
 @pytest.mark.skipif(shutil.which("bash") is None, reason="no bash")
+def test_psl_noise_runs_one_psl_training_per_sigma(tmp_path):
+    """psl_noise_gpu.sh: one `train psl_pick_place` per sigma through skills_gpu.sh, each with
+    its `--env.pose_noise` and the uniform `approach_noise` off, the same FLAGS for all."""
+    fake = _stub_gpu_scripts(tmp_path, ("psl_noise_gpu.sh", "skills_gpu.sh", "ckpt_carry.sh",
+                                        "log_filter.awk"),
+        '#!/bin/bash\nout=""; p=""\nfor a in "$@"; do [ "$p" = --out ] && out=$a; p=$a; done\n'
+        'echo "$(basename $out) $*" >> "$LAUNCHES"\n'
+    )  # fmt: skip
+    env = {"PATH": f"{fake.parent}:/usr/bin:/bin", "OUT": str(tmp_path / "out"),
+           "SKILLS_ROOT": str(tmp_path / "skills"), "LAUNCHES": str(tmp_path / "launches"),
+           "EVAL_S": "5", "STAGGER": "0", "FLAGS": "--impl warp --num-envs 64"}  # fmt: skip
+    subprocess.run(["bash", "benchmarks/psl_noise_gpu.sh", "30", "0 0.025 0.1"], cwd=tmp_path,
+                   env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)  # fmt: skip
+    runs = {r.split()[0]: r.split()[1:] for r in (tmp_path / "launches").read_text().splitlines()}
+    assert set(runs) == {"noise_0", "noise_0p025", "noise_0p1"}
+    for name, sigma in (("noise_0", "0"), ("noise_0p025", "0.025"), ("noise_0p1", "0.1")):
+        argv = runs[name]
+        assert argv[2:4] == ["train", "psl_pick_place"]
+        assert argv[argv.index("--env.pose_noise") + 1] == sigma
+        assert argv[argv.index("--env.approach_noise") + 1] == "0"
+        assert argv[argv.index("--num-envs") + 1] == "64" and "warp" in argv
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="no bash")
 def test_warp_gpu_orders_the_runs_and_skips_the_baselines_told_to(tmp_path):
     """warp_gpu.sh: warp at the first size, the impl="jax" baseline, warp at the other sizes,
     then Playground on warp; `JAX_S=0` / `PG_S=0` skip those baselines (stand-in `python3`)."""

@@ -19,6 +19,7 @@ from envs_mjx.core.stages import STAGE_TIMEOUT, GraspCondition, PlaceCondition
 from envs_mjx.core.wrappers import EpisodeWrapper, VmapWrapper
 from envs_mjx.psl_tasks import (
     GRASP,
+    POSE_NOISE_CLEARANCE,
     PslTaskConfig,
     caged,
     grasp_condition,
@@ -265,9 +266,42 @@ def test_advance_on_timeout_and_episode_end(pp, advance):
     assert bool(done) and not bool(to) and int(i3["stage"]) == 1
 
 
+def test_pose_noise_prepose_distribution(pp, monkeypatch):
+    """`pose_noise` sigma: the pre-pose moves by N(0, sigma^2) per axis, z kept
+    `POSE_NOISE_CLEARANCE` over the stage target; sigma 0 keeps the uniform
+    `approach_noise` draw exactly (same RNG stream as before the option)."""
+    env, s = pp
+    w = _world(s)
+    keys = jax.random.split(jax.random.PRNGKey(5), 4000)
+    stage, held = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
+    base, _ = env.prepose(w.data, stage, keys[0], held)  # approach_noise 0: noiseless
+
+    def draw(**cfg):
+        monkeypatch.setattr(env, "config", dataclasses.replace(env.config, **cfg))
+        f = jax.jit(jax.vmap(lambda k: env.prepose(w.data, stage, k, held)[0]))
+        return np.asarray(f(keys)) - np.asarray(base)
+
+    sigma = 0.02
+    d = draw(pose_noise=sigma, approach_noise=0.0)
+    n = len(keys)
+    np.testing.assert_allclose(d[:, :2].mean(0), 0.0, atol=4 * sigma / np.sqrt(n))
+    np.testing.assert_allclose(d[:, :2].std(0), sigma, rtol=0.06)
+    floor = POSE_NOISE_CLEARANCE - env.config.approach_height  # -2 cm
+    assert d[:, 2].min() >= floor - 1e-6
+    clipped = np.mean(d[:, 2] <= floor + 1e-6)  # P(N(0, 1) < -1) = 0.159
+    assert 0.13 < clipped < 0.19, clipped
+    high = np.mean(d[:, 2] > sigma)  # above the floor z is untouched: P(N(0, 1) > 1)
+    assert 0.13 < high < 0.19, high
+    u = draw(pose_noise=0.0, approach_noise=0.01)
+    want = np.asarray(jax.vmap(lambda k: jax.random.uniform(k, (3,), minval=-0.01, maxval=0.01))(keys))
+    np.testing.assert_allclose(u, want, atol=1e-6)
+
+
 def test_config_validation_and_presets():
     with pytest.raises(ConfigError, match="stage_timeout"):
         envs_mjx.make("psl_pick_place", stage_timeout=0)
+    with pytest.raises(ConfigError, match="pose_noise"):
+        envs_mjx.make("psl_pick_place", pose_noise=-0.01)
     with pytest.raises(ConfigError, match="kp"):
         dataclasses.replace(PslTaskConfig(), kp=(1.0,))
     for name, mod in EXPERIMENTS.items():

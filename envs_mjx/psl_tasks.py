@@ -390,6 +390,36 @@ class _PslTask(PandaTableTask):
         # step (obs, conditions) comes from qpos, so no mjx.forward is needed here.
         return data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel))
 
+    # Scripted expert (state-based) -----------------------------------------------------
+    def expert_action(
+        self, state: State, lift_below: float = 0.017, retract_above: float = 0.035,
+        gain: float = 2.0,
+    ) -> jax.Array:  # fmt: skip
+        """A privileged scripted local policy (true object state, unbatched; the ceiling of
+        what a local policy can do from the sequenced pre-pose in 25 steps): grasp = move
+        to the grasp point with open fingers (`gain` x the error, clipped), close, lift once
+        the fingers stop on the object (per-finger opening < `lift_below`); place = lower
+        the held object to the place point, open until the fingers clear it (opening >
+        `retract_above`), retract up. float32 [7]."""
+        d = state.data
+        sc = self.config.pos_action_scale
+        up = jnp.array([0.0, 0.0, 1.0])
+        tcp, _ = self.kin.fk(d.qpos[self.kin.qpos_adr])
+        obj, _ = self.object_pose(d)
+        op = self.opening(d)
+        e0 = self.grasp_point(d) - tcp
+        descend = (op > 0.035) & (e0[2] < -0.006)
+        lift = jnp.where(op < lift_below, up, 0.0 * up)
+        dpos0 = jnp.where(descend, jnp.clip(e0 / sc * gain, -1, 1), lift)
+        e1 = self._place_point(d) - obj
+        lower = (op < 0.03) & (e1[2] < -0.006)
+        retract = jnp.where(op > retract_above, up, 0.0 * up)
+        dpos1 = jnp.where(lower, jnp.clip(e1 / sc * gain, -1, 1), retract)
+        first = state.info["stage"] == 0
+        dpos = jnp.where(first, dpos0, dpos1)
+        grip = jnp.where(first, jnp.where(descend, 1.0, -1.0), jnp.where(lower, -1.0, 1.0))
+        return jnp.concatenate([dpos, jnp.zeros(3), grip[None]]).astype(jnp.float32)
+
     # Observation / reward ----------------------------------------------------------------
     def _local_obs(self, data, stage, stage_t, start_pos) -> jax.Array:
         kin = self.kin

@@ -4,6 +4,7 @@ states, and a full two-stage pick-place episode."""
 
 from __future__ import annotations
 
+import dataclasses
 import http.server
 import json
 import math
@@ -353,6 +354,34 @@ def test_reach_falls_back_to_an_alternative_rotation():
     assert kept.path is not None
     np.testing.assert_allclose(kept.rot, down)
     np.testing.assert_allclose(kept.q_goal, r.q_goal, atol=1e-6)
+
+
+def test_reach_falls_back_to_the_nearest_ik_pose_within_ik_fallback():
+    """A noisy estimate that puts the pre-grasp out of the arm's reach: the reach fails with
+    "ik error" by default; with `ik_fallback` above IK's miss it plans to IK's nearest pose
+    instead (nearer the target than the start), and a miss beyond `ik_fallback` still fails."""
+    from genjax.deploy.plan.pipeline import PSLPipeline, TabletopScene
+
+    scene = TabletopScene()
+    seq = PSLPipeline(scene).sequencer
+    frames = scene.frames()
+    noise = np.array([0.45, 0.0, 0.0])  # 45 cm further out than the cube
+    pos, _ = seq.estimate(frames, "red cube")
+    target = pos + noise + np.asarray(seq.offsets["grasp"])
+    _, err = seq.solve(scene.q, target, np.asarray(seq.down_rot, float), ())
+    assert err > seq.cfg.ik_tolerance
+    fails = seq.reach(frames, scene.q, "red cube", "grasp", target_noise=noise)
+    assert fails.path is None and fails.status.startswith("ik error"), fails.status
+    seq.cfg = dataclasses.replace(seq.cfg, ik_fallback=err - 0.01)
+    still = seq.reach(frames, scene.q, "red cube", "grasp", target_noise=noise)
+    assert still.path is None and still.status.startswith("ik error"), still.status
+    seq.cfg = dataclasses.replace(seq.cfg, ik_fallback=err + 0.01)
+    r = seq.reach(frames, scene.q, "red cube", "grasp", target_noise=noise)
+    assert r.path is not None, r.status
+    np.testing.assert_allclose(r.path[-1], r.q_goal, atol=1e-6)
+    p_goal, _ = seq.kin.fk(np.asarray(r.q_goal, np.float32))
+    p_start, _ = seq.kin.fk(np.asarray(scene.q, np.float32))
+    assert np.linalg.norm(np.asarray(p_goal) - target) < np.linalg.norm(np.asarray(p_start) - target)
 
 
 def test_reach_restarts_ik_from_the_scenes_seeds():

@@ -314,37 +314,8 @@ def test_config_validation_and_presets():
 # Scripted solution ------------------------------------------------------------------------
 
 
-def scripted_policy(env, lift_below: float, retract_above: float, gain: float):
-    """State-based script: grasp = descend to the grasp point with open fingers, close, lift
-    once the fingers stop on the object (per-finger opening < `lift_below`); place = lower
-    the held object to the place point, open until the fingers clear it (per-finger opening
-    > `retract_above`), retract up."""
-    sc = env.config.pos_action_scale
-    up = jnp.array([0.0, 0.0, 1.0])
-
-    def act(s):
-        d = s.data
-        tcp, _ = env.kin.fk(d.qpos[env.kin.qpos_adr])
-        obj, _ = env.object_pose(d)
-        op = env.opening(d)
-        e0 = env.grasp_point(d) - tcp
-        descend = (op > 0.035) & (e0[2] < -0.006)
-        lift = jnp.where(op < lift_below, up, 0.0 * up)
-        dpos0 = jnp.where(descend, jnp.clip(e0 / sc * gain, -1, 1), lift)
-        e1 = env._place_point(d) - obj
-        lower = (op < 0.03) & (e1[2] < -0.006)
-        retract = jnp.where(op > retract_above, up, 0.0 * up)
-        dpos1 = jnp.where(lower, jnp.clip(e1 / sc * gain, -1, 1), retract)
-        first = s.info["stage"] == 0
-        dpos = jnp.where(first, dpos0, dpos1)
-        grip = jnp.where(first, jnp.where(descend, 1.0, -1.0), jnp.where(lower, -1.0, 1.0))
-        return jnp.concatenate([dpos, jnp.zeros(3), grip[None]])
-
-    return act
-
-
 def run_scripted(env, lift_below, retract_above, gain, n, seed):
-    act = jax.vmap(scripted_policy(env, lift_below, retract_above, gain))
+    act = jax.vmap(lambda s: env.expert_action(s, lift_below, retract_above, gain))
     step = jax.jit(lambda s: jax.vmap(env.step)(s, act(s)))
     s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), n))
     done = np.zeros(n)

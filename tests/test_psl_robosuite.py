@@ -233,6 +233,9 @@ def test_cli_rejects_unknown_task_and_unwired_skills(capsys):
     with pytest.raises(SystemExit):
         main(["--task", "robosuite:Lift", "--timeout", "0"])
     assert "--timeout 0: steps per stage" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--task", "robosuite:Lift", "--ik-fallback", "-0.1"])
+    assert "--ik-fallback -0.1: must be >= 0" in capsys.readouterr().err
 
 
 def test_stage_timeout_is_the_tasks_unless_given():
@@ -246,21 +249,25 @@ def test_stage_timeout_is_the_tasks_unless_given():
 
 def test_run_renders_the_global_cameras_at_camera_size(monkeypatch):
     """`run(..., camera_size=N)` (`genjax psl --camera-size N`) builds the scene with N x N
-    global camera images; 0 keeps `RobosuiteSceneConfig.image`."""
+    global camera images; 0 keeps `RobosuiteSceneConfig.image`; `ik_fallback` reaches the
+    scene config too."""
     seen = []
 
     class Built(Exception):
         pass
 
     def fake_scene(task, seed=0, cfg=None, video=None):
-        seen.append(cfg.image)
+        seen.append((cfg.image, cfg.ik_fallback))
         raise Built
 
     monkeypatch.setattr(R, "RobosuiteScene", fake_scene)
     for size in (256, 0):
         with pytest.raises(Built):
             R.run("Lift", episodes=1, camera_size=size)
-    assert seen == [(256, 256), R.RobosuiteSceneConfig().image]
+    with pytest.raises(Built):  # `--ik-fallback M` reaches the scene's config
+        R.run("Lift", episodes=1, ik_fallback=0.1)
+    image = R.RobosuiteSceneConfig().image
+    assert seen == [((256, 256), 0.0), (image, 0.0), (image, 0.1)]
 
 
 # ------------------------------------------------------------------------ NutAssembly

@@ -4,7 +4,7 @@
                [--neural-mp CKPT] [--timeout 25]
     genjax psl --task robosuite:<Task> --skills scripted|DIR --episodes N [--noise SIGMA]
                [--missing-skills error|scripted] [--learned.FIELD V ...] [--timeout N]
-               [--video OUT.mp4] [--json OUT]
+               [--ik-fallback M] [--video OUT.mp4] [--json OUT]
     genjax psl --show-plan TASK [--backend cached|llm]
 
 Runs the CPU PSL pipeline (plan -> sequence -> scripted local policy per stage) and prints
@@ -49,6 +49,10 @@ def main(argv: list[str]) -> int:
                    help="--skills DIR without a student a stage needs: refuse (error), or run "
                         "that stage's scripted policy (scripted)")  # fmt: skip
     p.add_argument("--noise", type=float, default=0.0, help="target pose noise std (m)")
+    p.add_argument("--ik-fallback", type=float, default=0.0, metavar="M",
+                   help="robosuite: a stage goal IK misses by up to M (m + rad; e.g. a noisy "
+                        "pose estimate just out of reach) is reached at IK's nearest pose "
+                        "instead of failing the stage (0: fail, the default)")  # fmt: skip
     p.add_argument("--video", default=None, help="mp4 of the first episode (robosuite)")
     p.add_argument("--json", default=None, help="also write the JSON summary here")
     p.add_argument("--camera-size", type=int, default=0, metavar="PIXELS",
@@ -64,6 +68,8 @@ def main(argv: list[str]) -> int:
                           "pruned": [[x.step.target, x.step.condition, x.reason]
                                      for x in out.pruned]}))  # fmt: skip
         return 0
+    if a.ik_fallback < 0:
+        p.error(f"--ik-fallback {a.ik_fallback}: must be >= 0 (m + rad)")
     if a.timeout is not None and a.timeout < 1:
         p.error(f"--timeout {a.timeout}: steps per stage must be at least 1")
     if a.task.startswith("robosuite:"):
@@ -83,7 +89,8 @@ def main(argv: list[str]) -> int:
             out = R.run(name, a.episodes, a.seed, a.noise, a.skills, a.video, a.backend,
                         log=lambda m: print(m, file=sys.stderr),
                         camera_size=a.camera_size, missing_skills=a.missing_skills,
-                        learned=learned, timeout=a.timeout)  # fmt: skip
+                        learned=learned, timeout=a.timeout,
+                        ik_fallback=a.ik_fallback)  # fmt: skip
         except (NotImplementedError, ConfigError) as e:
             p.error(str(e))
         text = json.dumps(out)

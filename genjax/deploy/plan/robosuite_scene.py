@@ -635,6 +635,9 @@ class RobosuiteSceneConfig:
     #: Not the sequencer's "tall" (a pre-grasp raised by `grasp_clearance`, a reach question):
     #: this is how the object hangs once held, read from its stage-start cloud
     tall_held: float = 0.1
+    #: m + rad: a stage goal IK misses by up to this is reached at IK's nearest pose
+    #: (`SequencerConfig.ik_fallback`; 0: it fails the stage, as before)
+    ik_fallback: float = 0.0
 
 
 def scripted_policy(task: str | None = None):
@@ -837,7 +840,8 @@ class RobosuiteScene:
         # over in 6 of 50 episodes)
         self.seq_cfg = SequencerConfig(cloud=self.cloud, held_clear=0.02,
                                        grasp_clearance=None if self.spec.door else 0.04,
-                                       grasp_approach=0.04)  # fmt: skip
+                                       grasp_approach=0.04,
+                                       ik_fallback=cfg.ik_fallback)  # fmt: skip
         if self.spec.door:
             self.OFFSETS = {"grasp": (0.0, 0.0, 0.0)}
             # the sideways pre-grasp is a longer query: RRTConnect hit its 10 s cap on the
@@ -1275,14 +1279,15 @@ def pipeline(scene: RobosuiteScene, policy, backend: str = "cached", noise: floa
 def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str = "scripted",
         video: str | None = None, backend: str = "cached", log=None,
         camera_size: int = 0, missing_skills: str = "error",
-        learned=None, timeout: int | None = None) -> dict:  # fmt: skip
+        learned=None, timeout: int | None = None, ik_fallback: float = 0.0) -> dict:  # fmt: skip
     """`episodes` PSL episodes of robosuite:`task` (sequentially, one peer process); returns
     the JSON-able summary `genjax psl` prints. `camera_size` > 0: the global cameras render
     that many pixels square instead of `RobosuiteSceneConfig.image` (the stage checks' point
     counts were tuned at 128). `missing_skills` "scripted": stages whose skill has no student
     in `skills` run the scripted policy (`learned_skills.MixedLocalPolicy`; each episode's
     `stage_policies` says which ran). `learned`: a `learned_skills.LearnedSkillsConfig` for
-    the students (default: its defaults). `timeout`: steps per stage (default: the task's)."""
+    the students (default: its defaults). `timeout`: steps per stage (default: the task's).
+    `ik_fallback`: `RobosuiteSceneConfig.ik_fallback`."""
     import time
 
     from genjax.deploy.replay import _VideoWriter
@@ -1293,7 +1298,7 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
 
         need = L.task_skills(TASKS[task], backend)
         loaded = L.load_skills(skills, need, missing_skills)
-    cfg = RobosuiteSceneConfig()
+    cfg = RobosuiteSceneConfig(ik_fallback=float(ik_fallback))
     if camera_size:
         cfg = dataclasses.replace(cfg, image=(int(camera_size), int(camera_size)))
     scene = RobosuiteScene(task, seed=seed, cfg=cfg, video=(240, 320) if video else None)
@@ -1335,6 +1340,7 @@ def run(task: str, episodes: int, seed: int = 0, noise: float = 0.0, skills: str
     out = {
         "task": f"robosuite:{task}", "episodes": episodes, "seed": seed, "noise_sigma": noise,
         "camera_size": list(cfg.image), "stage_timeout": pipe.timeout,
+        "ik_fallback": cfg.ik_fallback,
         "local_policy": label,
         **({"learned_skills_config": dataclasses.asdict(students.cfg)} if loaded else {}),
         "success_rate": sum(r.success for r in reports) / len(reports),

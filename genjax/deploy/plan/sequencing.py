@@ -46,6 +46,12 @@ class SequencerConfig:
         seed=7,
     )
     ik_tolerance: float = 0.02  # m + rad: larger final IK error fails the stage target
+    #: m + rad: a goal IK misses by more than `ik_tolerance` but by at most this is planned
+    #: to anyway, at IK's nearest pose (a noisy pose estimate just outside the arm's reach or
+    #: its joint limits: the local policy, which sees the object, makes up the rest); 0 (or
+    #: below `ik_tolerance`): such a goal fails the stage. Exact goals and alternative
+    #: rotations are still preferred.
+    ik_fallback: float = 0.0
     grasp_clearance: float | None = None  # m above the object's top for the pre-grasp TCP
     #: m: the OMPL reach of a tall object's grasp (one whose pre-grasp `grasp_clearance`
     #: raised) plans to a pre-grasp this far above its target and ends with a straight vertical
@@ -189,7 +195,8 @@ class Sequencer:
         rot = self.down_rot if target_rot is None else target_rot
         q_goal, err = self.solve(q, target, rot, ik_seeds)
         alts = [np.asarray(r, float) for r in target_rot_alternatives]
-        if err > self.cfg.ik_tolerance and not alts:
+        accept = max(self.cfg.ik_tolerance, self.cfg.ik_fallback)
+        if err > accept and not alts:
             return Reach(label, condition, obj_pos, target, q_goal, None, f"ik error {err:.3f}",
                          rot)  # fmt: skip
         exclude = (held,) if held else ()
@@ -215,7 +222,7 @@ class Sequencer:
                     break
             else:
                 q_goal, err = first
-            if err > self.cfg.ik_tolerance:
+            if err > accept:
                 return Reach(label, condition, obj_pos, target, q_goal, None,
                              f"ik error {err:.3f}", rot)  # fmt: skip
         if self._nmp is not None:

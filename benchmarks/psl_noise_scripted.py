@@ -6,8 +6,9 @@ make up the error inside the stage's 25 steps from what it observes. Here the pr
 scripted local policy (`expert_action`: true object state, straight to the grasp point, lift,
 lower onto the place point, release) runs whole episodes of `psl_pick_place` (or
 `psl_nut_peg`) with `pose_noise` sigma on the pre-pose and the uniform `approach_noise` off:
-what any local policy in this env can reach per sigma, and where the episodes end (stages met,
-timed out).
+how a fixed, straight-line local policy degrades with sigma inside the 25-step stage budget
+(stages met, timed out). A baseline, not a ceiling: PSL-PPO (`psl_noise_gpu.sh`, GPU) is the
+measurement the thesis' table compares with.
 
     python benchmarks/psl_noise_scripted.py --worlds 64 --sigmas 0 0.01 0.025 0.1 0.5 --json OUT
 """

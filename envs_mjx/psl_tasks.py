@@ -25,11 +25,11 @@ Sequencing (traced, no host round-trip): at reset and at every stage advance the
 a pre-pose `approach_height` above the next stage's target (gripper down, yawed to the
 object), solved by `PandaKinematics.ik` from the current joints, qvel zeroed; +-`approach_noise`
 models the Sequencing Module's pose-estimation error, and `pose_noise` adds the thesis'
-pose-noise ablation (Gaussian, std sigma, kept `POSE_NOISE_CLEARANCE` above the target). This is a teleport, the MJX stand-in for
-the thesis' motion planner reaching q_target (the learner never sees the path). After a met
-grasp the object is carried by the same rigid transform as the TCP (the planner treats the
-grasped object as part of the robot), so a held object stays held exactly; after a timed-out
-grasp nothing is carried. We
+pose-noise ablation (Gaussian, std sigma, kept `POSE_NOISE_CLEARANCE` above the target). This
+is a teleport, the MJX stand-in for the thesis' motion planner reaching q_target (the learner
+never sees the path). After a met grasp the object is carried by the same rigid transform as
+the TCP (the planner treats the grasped object as part of the robot), so a held object stays
+held exactly; after a timed-out grasp nothing is carried. We
 teleport rather than run the impedance controller to the IK pose under `lax.cond` because
 under `vmap` a cond lowers to a select: every world would pay the N extra physics substeps on
 every step; the teleport costs one IK solve and a select.
@@ -395,8 +395,8 @@ class _PslTask(PandaTableTask):
         self, state: State, lift_below: float = 0.017, retract_above: float = 0.035,
         gain: float = 2.0,
     ) -> jax.Array:  # fmt: skip
-        """A privileged scripted local policy (true object state, unbatched; the ceiling of
-        what a local policy can do from the sequenced pre-pose in 25 steps): grasp = move
+        """A privileged scripted local policy (true object state, unbatched; a baseline, not
+        a ceiling: PPO does better, 99 % against its 64 % without noise): grasp = move
         to the grasp point with open fingers (`gain` x the error, clipped), close, lift once
         the fingers stop on the object (per-finger opening < `lift_below`); place = lower
         the held object to the place point, open until the fingers clear it (opening >

@@ -19,6 +19,7 @@ import argparse
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import envs_mjx
@@ -38,12 +39,12 @@ def run(task: str, sigma: float, worlds: int, seed: int, impl: str) -> dict:
         succ = succ + alive * s.metrics["success"]
         met = met + alive * s.metrics["stage_complete"]
         timed = timed + alive * s.metrics["stage_timeout"]
-        return (s, jax.numpy.maximum(done, s.done), succ, met, timed), None
+        return (s, jnp.maximum(done, s.done), succ, met, timed), None
 
     @jax.jit
     def episodes(keys):
         s = jax.vmap(env.reset)(keys)
-        z = jax.numpy.zeros(worlds)
+        z = jnp.zeros(worlds)
         (_, done, succ, met, timed), _ = jax.lax.scan(
             step, (s, z, z, z, z), None, length=env.episode_length
         )
